@@ -1,0 +1,1 @@
+"""ipin-loc: smartphone indoor localization as a ROS 2 node graph."""

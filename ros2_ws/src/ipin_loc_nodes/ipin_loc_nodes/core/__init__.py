@@ -1,0 +1,1 @@
+"""Pure algorithm modules: numpy, torch, filterpy; never rclpy or *_msgs."""

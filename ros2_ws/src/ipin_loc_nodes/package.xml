@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ipin_loc_nodes</name>
+  <version>0.1.0</version>
+  <description>ipin-loc: smartphone indoor localization as a ROS 2 node graph (deep PDR, WiFi VAE, Kalman fusion, map-free projection).</description>
+  <maintainer email="dev@ipin-loc.invalid">ipin-loc developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>ipin_loc_msgs_py</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
