@@ -1,0 +1,153 @@
+"""Score estimated tracks (EST.csv) against the landmarks of their logs with the IPIN metric.
+
+At every landmark but the first (the first is the given initial pose) the error is the distance
+from the estimate in force at that time (the latest row at or before it) to the landmark, plus
+15 m per floor of floor error. Positions come from the EST lat/lon, converted to a local frame
+about the log's landmarks, so estimates made in any frame compare alike. Statistics per log and
+pooled over all landmarks: mean, median, 75th (the ranking metric) and 90th percentile.
+
+With folders, each LOGDIR/<stem>.txt is paired with ESTDIR/<stem>.csv; logs without an
+estimate are listed as not evaluated, an estimate without a log is an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+HELP = 'score EST.csv tracks against the landmarks of their logs (IPIN metric)'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--log', required=True, metavar='LOG',
+                        help='GetSensorData logfile with landmarks, or a folder of them')
+    parser.add_argument('--est', required=True, metavar='EST',
+                        help='EST.csv, or a folder of <log stem>.csv')
+    parser.add_argument('--pattern', default='*.txt',
+                        help='logfile glob inside a LOG folder (default: %(default)s)')
+    parser.add_argument('--json', metavar='OUT', help='also write the numbers as JSON')
+    parser.add_argument('--markdown', metavar='OUT', help='also write the table as Markdown')
+
+
+@dataclass(frozen=True)
+class LogScore:
+    name: str
+    errors: object  # np.ndarray (N,) metres, landmarks 2..N of the log
+    floor_errors: int  # landmarks with a wrong floor
+    outside: int  # landmarks before the first or after the last EST row
+
+
+def score_log(log, est) -> LogScore:
+    """IPIN errors of one estimate (core.estimates.Estimates) on one parsed log."""
+    import numpy as np
+
+    from ipin_loc_nodes.core.landmarks import frame_for_logs, landmarks_of
+    from ipin_loc_nodes.core.metrics import estimate_at, ipin_errors
+
+    if len(log.posi) < 2:
+        raise ValueError(f'{log.path}: needs at least 2 landmarks to score, has {len(log.posi)}')
+    if len(est) == 0:
+        raise ValueError(f'{log.path}: the estimate has no rows')
+    frame = frame_for_logs([log])
+    lm = landmarks_of(log, frame)
+    t, gt_xy, gt_floor = lm.t[1:], lm.xy[1:], lm.floor[1:]
+    est_x, est_y = frame.to_enu(est.lat, est.lon)
+    xy, floor = estimate_at(t, est.t, np.column_stack([est_x, est_y]), est.floor)
+    errors = ipin_errors(xy, floor, gt_xy, gt_floor)
+    outside = int(np.sum((t < est.t[0] - 1e-9) | (t > est.t[-1] + 0.5 + 1e-9)))
+    return LogScore(Path(log.path).stem, errors, int(np.sum(floor != gt_floor)), outside)
+
+
+def pair_inputs(log_arg: str, est_arg: str, pattern: str) -> tuple[list[tuple[Path, Path]],
+                                                                 list[Path]]:
+    """(log, est) pairs and the logs without an estimate; raises ValueError on bad paths."""
+    log_path, est_path = Path(log_arg), Path(est_arg)
+    if not log_path.exists():
+        raise ValueError(f'no such log or folder: {log_path}')
+    if not est_path.exists():
+        raise ValueError(f'no such estimate or folder: {est_path}')
+    if log_path.is_file():
+        if est_path.is_dir():
+            est_path = est_path / f'{log_path.stem}.csv'
+            if not est_path.exists():
+                raise ValueError(f'no estimate {est_path} for {log_path}')
+        return [(log_path, est_path)], []
+    if not est_path.is_dir():
+        raise ValueError(f'--log {log_path} is a folder, so --est must be one too')
+    logs = {p.stem: p for p in sorted(log_path.glob(pattern)) if p.is_file()}
+    ests = {p.stem: p for p in sorted(est_path.glob('*.csv'))}
+    orphans = sorted(set(ests) - set(logs))
+    if orphans:
+        raise ValueError(f'estimates without a log in {log_path} (pattern {pattern!r}): '
+                         + ', '.join(orphans))
+    if not ests:
+        raise ValueError(f'no *.csv estimates in {est_path}')
+    pairs = [(logs[s], ests[s]) for s in sorted(ests)]
+    return pairs, [logs[s] for s in sorted(set(logs) - set(ests))]
+
+
+def summary(scores: list[LogScore]) -> dict:
+    import numpy as np
+
+    from ipin_loc_nodes.core.metrics import ErrorStats
+
+    def entry(name, errors, floor_errors, outside):
+        s = ErrorStats.of(errors)
+        return {'name': name, 'n': s.n, 'mean': s.mean, 'median': s.median, 'p75': s.p75,
+                'p90': s.p90, 'floor_errors': floor_errors, 'outside': outside}
+
+    logs = [entry(s.name, s.errors, s.floor_errors, s.outside) for s in scores]
+    pooled = entry('pooled', np.concatenate([s.errors for s in scores]) if scores else [],
+                   sum(s.floor_errors for s in scores), sum(s.outside for s in scores))
+    return {'logs': logs, 'pooled': pooled}
+
+
+COLUMNS = ('n', 'mean', 'median', 'p75', 'p90', 'floor_errors')
+
+
+def format_table(result: dict, markdown: bool = False) -> str:
+    rows = result['logs'] + [result['pooled']]
+    cells = [[r['name'], str(r['n'])] + [f'{r[k]:.2f}' for k in COLUMNS[1:5]]
+             + [str(r['floor_errors'])] for r in rows]
+    head = ['log', 'n', 'mean m', 'median m', 'p75 m', 'p90 m', 'wrong floor']
+    if markdown:
+        lines = ['| ' + ' | '.join(head) + ' |', '|' + ' --- |' * len(head)]
+        lines += ['| ' + ' | '.join(c) + ' |' for c in cells]
+        return '\n'.join(lines) + '\n'
+    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(head)]
+    fmt = lambda c: '  '.join(v.ljust(w) if i == 0 else v.rjust(w)  # noqa: E731
+                              for i, (v, w) in enumerate(zip(c, widths)))
+    return '\n'.join([fmt(head)] + [fmt(c) for c in cells])
+
+
+def run(args: argparse.Namespace) -> int:
+    from ipin_loc_nodes.core.estimates import EstimatesError, read_est_csv
+    from ipin_loc_nodes.core.getsensordata import LogfileError, parse_logfile
+
+    try:
+        pairs, unscored = pair_inputs(args.log, args.est, args.pattern)
+        scores = []
+        for log_path, est_path in pairs:
+            scores.append(score_log(parse_logfile(log_path), read_est_csv(est_path)))
+    except (ValueError, LogfileError, EstimatesError) as exc:
+        print(f'ipin-loc eval: {exc}', file=sys.stderr)
+        return 1
+    result = summary(scores)
+    result['not_evaluated'] = [p.stem for p in unscored]
+    print(format_table(result))
+    if unscored:
+        print(f'not evaluated (no estimate): {len(unscored)} logs')
+    for s in scores:
+        if s.outside:
+            print(f'warning: {s.name}: {s.outside} landmarks outside the estimate\'s time span',
+                  file=sys.stderr)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2) + '\n')
+    if args.markdown:
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(format_table(result, markdown=True))
+    return 0
