@@ -85,6 +85,8 @@ class WifiScan:
             obj = json.loads(text)
         except (json.JSONDecodeError, UnicodeDecodeError, TypeError) as exc:
             raise MessageError(f'WifiScan: not JSON: {exc}') from None
+        except RecursionError:  # e.g. '[[[[...' from a corrupted message
+            raise MessageError('WifiScan: JSON nested too deeply') from None
         if not isinstance(obj, dict):
             raise MessageError('WifiScan: top level must be an object')
         version = _field(obj, 'version')
