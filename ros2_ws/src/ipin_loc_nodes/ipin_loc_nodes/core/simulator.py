@@ -191,15 +191,15 @@ def make_building(rng: np.random.Generator) -> Building:
     horizontal, vertical = rng.uniform(18.0, 28.0), -rng.uniform(35.0, 48.0)
     earth = np.array([horizontal * np.sin(declination), horizontal * np.cos(declination),
                       vertical])
-    n_dist = 25 * n_floors
+    n_dist = 15 * n_floors
     centres = np.column_stack([rng.uniform(lo[0], hi[0], n_dist), rng.uniform(lo[1], hi[1], n_dist),
                                rng.integers(0, n_floors, n_dist) * frame.floor_height_m
                                + rng.uniform(-0.5, 1.5, n_dist)])
     return Building(
         frame=frame, floors=tuple(range(n_floors)), nodes=nodes,
         edges=np.array(edges, dtype=int), edge_kind=tuple(kinds), aps=aps, earth_field_ut=earth,
-        mag_centres=centres, mag_moments=rng.normal(0.0, 6.0, size=(n_dist, 3)),
-        mag_scale_m=rng.uniform(1.5, 4.0, n_dist),
+        mag_centres=centres, mag_moments=rng.normal(0.0, 9.0, size=(n_dist, 3)),
+        mag_scale_m=rng.uniform(1.5, 3.5, n_dist),
     )
 
 
@@ -260,7 +260,7 @@ class Walker:
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Walker:
-        return cls(step_hz=rng.uniform(1.6, 2.0), step_m=rng.uniform(0.6, 0.8),
+        return cls(step_hz=rng.uniform(1.6, 2.0), step_m=rng.uniform(0.55, 0.75),
                    stairs_hz=rng.uniform(1.3, 1.6), tilt_rad=np.radians(rng.uniform(30.0, 50.0)),
                    hold_yaw_rad=np.radians(rng.normal(0.0, 4.0)), bounce=rng.uniform(1.2, 1.8))
 
@@ -431,7 +431,7 @@ def simulate_motion(route: Route, walker: Walker, rng: np.random.Generator) -> M
     wild = 0.5 - 0.5 * np.cos(np.pi * wild)
     tremor = _band_noise(rng, n, 0.5, 6.0, np.radians(0.25))
     wander = _slow_noise(rng, t, 10.0, np.radians(2.0), 3)
-    big = _band_noise(rng, n, None, 0.8, 1.0) * np.radians([100.0, 60.0, 70.0])
+    big = _slow_noise(rng, t, 0.35, 1.0, 3) * np.radians([90.0, 50.0, 60.0])
     yaw = heading - 0.5 * np.pi + walker.hold_yaw_rad + wander[:, 0] + tremor[:, 0] \
         + np.radians(2.5) * envelope * np.sin(0.5 * phase) + wild * big[:, 0]
     pitch = walker.tilt_rad + wander[:, 1] + tremor[:, 1] \
@@ -572,14 +572,15 @@ def simulate_log(building: Building, rng: np.random.Generator, created: str,
     idx = np.clip(np.rint(t_acc * FINE_HZ).astype(int), 0, len(motion.t) - 1)
     n = len(t_acc)
     # the AHRS heading follows the magnetometer: a constant offset per log, the local field
-    # disturbances (seen through the gyro fusion's lag, and only half trusted), a slow drift
-    # and wander, small fast noise
+    # disturbances (through the gyro fusion's lag; the fusion rejects large ones), a slow
+    # drift and wander, small fast noise
     field_enu = building.magnetic_field(_interp(t_acc, motion.t, motion.xyz))
     earth = building.earth_field_ut
     bent = np.angle((field_enu[:, 0] + 1j * field_enu[:, 1]) * (earth[0] - 1j * earth[1]))
     wander = _slow_noise(rng, t_acc, 20.0, np.radians(rng.uniform(2.0, 4.0)))
     yaw_err = (np.radians(rng.uniform(-15.0, 15.0))
-               - 0.5 * gaussian_filter1d(bent, 2.0 * RATES_HZ['AHRS'], mode='nearest')
+               - 0.4 * gaussian_filter1d(np.clip(bent, -0.5, 0.5), 2.0 * RATES_HZ['AHRS'],
+                                         mode='nearest')
                + np.radians(rng.normal(0.0, 1.0)) / 60.0 * t_acc
                + wander[:, 0]
                + gaussian_filter1d(rng.normal(0.0, np.radians(2.0), n), 5.0))
