@@ -174,13 +174,13 @@ def parse_text(text: str, name: str = '<text>') -> SensorLog:
                 continue
             try:
                 t = float(fields[1])
-                freq = int(float(fields[-2]))
+                freq = float(fields[-2])
                 rss = float(fields[-1])
             except ValueError:
                 _skip(log, 'non-numeric field', line_no, line)
                 continue
-            if not (math.isfinite(t) and math.isfinite(rss)):
-                _skip(log, 'non-finite field', line_no, line)
+            if not (math.isfinite(t) and math.isfinite(freq) and math.isfinite(rss)):
+                _skip(log, 'non-finite field', line_no, line)  # int(inf) would raise
                 continue
             if t < last_t['WIFI']:
                 _skip(log, 'non-monotonic timestamp', line_no, line)
@@ -193,7 +193,7 @@ def parse_text(text: str, name: str = '<text>') -> SensorLog:
                 flush_wifi()
                 wifi_t = t
             last_t['WIFI'] = t
-            wifi_aps.append(AccessPoint(bssid, ';'.join(fields[3:-3]), freq, rss))
+            wifi_aps.append(AccessPoint(bssid, ';'.join(fields[3:-3]), int(freq), rss))
             log.counts['WIFI'] += 1
         elif tag in OTHER_TAGS:
             log.other.setdefault(tag, []).append(fields[1:])
