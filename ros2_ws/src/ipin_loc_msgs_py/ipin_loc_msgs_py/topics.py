@@ -8,6 +8,9 @@ WIFI = '/wifi'
 INITIAL_POSE = '/initialpose'
 GROUND_TRUTH = '/ground_truth'  # evaluation only: no node subscribes to it
 CLOCK = '/clock'
+# std_msgs/Header, latched, stamp = the log's end: the fusion applies what is left and emits
+# the output grid up to it (published by `ipin-loc run` after the player; a live phone never ends).
+END_OF_LOG = '/end_of_log'
 
 # Between stages and out.
 IMU_WINDOWS = '/imu/windows'

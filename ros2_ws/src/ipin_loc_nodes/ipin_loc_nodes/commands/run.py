@@ -1,0 +1,95 @@
+"""Localize one log: stream it through the node graph (default) or run the batch pipeline.
+
+Streaming: converts a GetSensorData .txt to MCAP in the model's frame (or takes an .mcap), starts
+the five nodes on a private ROS_DOMAIN_ID, plays the log losslessly (--rate R or --max),
+collects /projected_pose into EST.csv and stops once the last row (one every 0.5 s from the
+first landmark to the end of the log) has arrived. Only /initialpose is used of the landmarks.
+--batch computes the same EST.csv without ROS (within 1e-6 m of the graph's). Exits non-zero
+with the reason on any failure: a node that died, a timeout, a missing file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HELP = 'localize a log through the node graph (or --batch) and write EST.csv'
+READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy machine
+DEFAULT_LAG_S = 3.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--model', required=True, metavar='MODEL_DIR', help='trained model')
+    parser.add_argument('--log', required=True, type=Path, metavar='LOG.txt|FILE.mcap',
+                        help='GetSensorData logfile, or an MCAP written by ipin-loc convert')
+    parser.add_argument('--out', required=True, type=Path, metavar='EST.csv',
+                        help='estimated track (t,x,y,z,floor,lat,lon every 0.5 s)')
+    speed = parser.add_mutually_exclusive_group()
+    speed.add_argument('--rate', type=float, default=None, metavar='R',
+                       help='replay speed, log seconds per wall second (default: --max)')
+    speed.add_argument('--max', action='store_true', help='replay as fast as the graph takes it')
+    parser.add_argument('--record', type=Path, metavar='OUT.mcap',
+                        help='also record every pose topic of the graph to this MCAP')
+    parser.add_argument('--batch', action='store_true',
+                        help='no ROS: run the same core objects in one process')
+    parser.add_argument('--stages', action='store_true',
+                        help='also write the fused track before projection, EST.fused.csv')
+    parser.add_argument('--plot', action='store_true', help='also write EST.png (needs POSI)')
+    parser.add_argument('--params', type=Path, metavar='FILE', help='ROS parameter YAML')
+    parser.add_argument('--domain-id', type=int, metavar='N',
+                        help='ROS_DOMAIN_ID of the graph (default: a free-looking random one)')
+    parser.add_argument('--lag', type=float, default=DEFAULT_LAG_S, metavar='S',
+                        help=f'kalman_fusion lag parameter (default {DEFAULT_LAG_S:g} s)')
+    parser.add_argument('--timeout', type=float, metavar='S',
+                        help='give up after S wall seconds (default: from the log length)')
+    parser.add_argument('--quiet', action='store_true', help="hide the nodes' log lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ipin_loc_nodes.core.model_bundle import BundleError, load_bundle
+
+    if args.rate is not None and args.rate <= 0:
+        print('ipin-loc run: --rate must be > 0', file=sys.stderr)
+        return 2
+    if not args.log.is_file():
+        print(f'ipin-loc run: log not found: {args.log}', file=sys.stderr)
+        return 2
+    try:
+        bundle = load_bundle(args.model)
+    except BundleError as exc:
+        print(f'ipin-loc run: {exc}', file=sys.stderr)
+        return 2
+    try:
+        if args.batch:
+            return _run_batch(args, bundle)
+        from ipin_loc_nodes.streaming import RunError, run_streaming
+
+        try:
+            result = run_streaming(args, bundle)
+        except RunError as exc:
+            print(f'ipin-loc run: {exc}', file=sys.stderr)
+            return 1
+    except KeyboardInterrupt:
+        print('ipin-loc run: interrupted', file=sys.stderr)
+        return 130
+    print(result.summary())
+    return 0
+
+
+def _run_batch(args: argparse.Namespace, bundle) -> int:
+    from ipin_loc_nodes.core.estimates import write_est_csv
+    from ipin_loc_nodes.core.getsensordata import LogfileError
+    from ipin_loc_nodes.core.pipeline import run_batch
+
+    if args.log.suffix == '.mcap':
+        print('ipin-loc run: --batch needs the GetSensorData .txt log', file=sys.stderr)
+        return 2
+    try:
+        result = run_batch(bundle, args.log)
+    except LogfileError as exc:
+        print(f'ipin-loc run: {exc}', file=sys.stderr)
+        return 1
+    write_est_csv(args.out, result.estimates)
+    print(f'ipin-loc run --batch: {len(result.estimates)} rows -> {args.out}')
+    return 0

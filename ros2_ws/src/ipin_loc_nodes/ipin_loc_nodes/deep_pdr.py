@@ -1,0 +1,73 @@
+"""deep_pdr: /imu/windows -> /pdr/pose (odom) and /pdr/activity (walking probability).
+
+One network inference per window (core.deep_pdr.PdrPredictor), integrated into a cumulative
+odom pose whose covariance grows with distance walked (PdrIntegrator). /pdr/activity is a
+std_msgs/Float32: the walking probability of the latest window, in [0, 1]; it carries no stamp
+and is published right after the /pdr/pose of the same window.
+"""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32
+
+from ipin_loc_msgs_py import MessageError, qos, topics
+
+from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core import deep_pdr as core_pdr
+from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, load_model_bundle, relative,
+                                        run_node)
+
+
+class DeepPdr(Node):
+    def __init__(self) -> None:
+        super().__init__('deep_pdr')
+        bundle = load_model_bundle(self)
+        stale_after = declare(self, 'stale_after_s', 5.0,
+                              'Wall seconds of silence after which an input is reported stale.')
+        self.frame_id = declare(self, 'frame_id', topics.ODOM_FRAME, 'Frame of /pdr/pose.')
+        self.predictor = bundle.pdr_predictor()
+        self.integrator = (bundle.pdr_integrator() if hasattr(bundle, 'pdr_integrator')
+                           else core_pdr.PdrIntegrator())
+        cfg = bundle.window_config
+        self.window_shape = (16, cfg.n_samples)
+        self.last_t = float('-inf')
+
+        self.diag = NodeDiagnostics(self, (topics.IMU_WINDOWS,), stale_after)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped,
+                                              relative(topics.PDR_POSE), qos.STREAM)
+        self.activity_pub = self.create_publisher(Float32, relative(topics.PDR_ACTIVITY),
+                                                  qos.STREAM)
+        self.diag.watch_publisher(topics.PDR_POSE, self.pose_pub)
+        self.create_subscription(Image, relative(topics.IMU_WINDOWS), self.on_window, qos.STREAM)
+
+    def on_window(self, msg: Image) -> None:
+        try:
+            window = conversions.window_from_msg(msg, self.window_shape)
+        except MessageError as exc:
+            self.diag.got(topics.IMU_WINDOWS)
+            return self.diag.drop('window_malformed', str(exc))
+        self.diag.got(topics.IMU_WINDOWS, window.t_end)
+        if window.t_end <= self.last_t:
+            return self.diag.drop('out_of_order', f'window {window.t_end:.3f} <= '
+                                  f'{self.last_t:.3f}')
+        self.last_t = window.t_end
+        try:
+            step = self.predictor.predict(window.data)
+        except ValueError as exc:  # e.g. a window without orientation (log without AHRS)
+            return self.diag.drop('window_rejected', str(exc))
+        pose = self.integrator.step(window.t_end, step)
+        self.pose_pub.publish(conversions.odom_to_msg(pose, self.frame_id))
+        self.activity_pub.publish(Float32(data=float(step.walking_prob)))
+        self.diag.sent(topics.PDR_POSE)
+        self.diag.sent(topics.PDR_ACTIVITY)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(DeepPdr, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,86 @@
+"""imu_windower: /imu + /magnetic_field -> /imu/windows (sensor_msgs/Image 32FC1, 16 x 50).
+
+Windows end on the absolute grid k * stride_s of header-stamp time (core.imu_windows), so the
+output depends on the data only, never on wall time or on how the two topics interleave.
+"""
+
+from __future__ import annotations
+
+import math
+
+from rclpy.node import Node
+from sensor_msgs.msg import Image, Imu, MagneticField
+
+from ipin_loc_msgs_py import MessageError, qos, topics
+
+from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core import imu_windows
+from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, declare_config,
+                                        load_model_bundle, relative, run_node)
+
+
+class ImuWindower(Node):
+    def __init__(self) -> None:
+        super().__init__('imu_windower')
+        bundle = load_model_bundle(self, required=False)
+        self.config = declare_config(
+            self, imu_windows.WindowConfig,
+            defaults=bundle.window_config if bundle is not None else None,
+            descriptions={
+                'rate_hz': 'Resampling rate of a window (Hz); must match the model.',
+                'window_s': 'Window length (s); window_s * rate_hz samples per window.',
+                'stride_s': 'Spacing of window ends on the absolute grid k * stride_s (s).',
+                'max_gap_s': 'A window with a larger hole in a stream is skipped (s).',
+            })
+        stale_after = declare(self, 'stale_after_s', 5.0,
+                              'Wall seconds of silence after which an input is reported stale.')
+        self.frame_id = declare(self, 'frame_id', topics.PHONE_FRAME, 'Frame of the windows.')
+        self.windower = imu_windows.ImuWindower(self.config)
+        self._last_t = {topics.IMU: -math.inf, topics.MAGNETIC_FIELD: -math.inf}
+
+        self.diag = NodeDiagnostics(self, (topics.IMU, topics.MAGNETIC_FIELD), stale_after)
+        self.diag.extra['skipped gaps'] = lambda: self.windower.skipped_gaps
+        self.pub = self.create_publisher(Image, relative(topics.IMU_WINDOWS), qos.STREAM)
+        self.diag.watch_publisher(topics.IMU_WINDOWS, self.pub)
+        self.create_subscription(Imu, relative(topics.IMU), self.on_imu, qos.STREAM)
+        self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD), self.on_mag,
+                                 qos.STREAM)
+
+    def on_imu(self, msg: Imu) -> None:
+        try:
+            t, accel, gyro, quat = conversions.imu_from_msg(msg)
+        except MessageError as exc:
+            self.diag.got(topics.IMU)
+            return self.diag.drop('imu_malformed', str(exc))
+        if self._accept(topics.IMU, t):
+            self._publish(self.windower.add_imu(t, accel, gyro, quat))
+
+    def on_mag(self, msg: MagneticField) -> None:
+        try:
+            t, field = conversions.mag_from_msg(msg)
+        except MessageError as exc:
+            self.diag.got(topics.MAGNETIC_FIELD)
+            return self.diag.drop('mag_malformed', str(exc))
+        if self._accept(topics.MAGNETIC_FIELD, t):
+            self._publish(self.windower.add_mag(t, field))
+
+    def _accept(self, topic: str, t: float) -> bool:
+        self.diag.got(topic, t)
+        if t < self._last_t[topic]:
+            self.diag.drop('out_of_order', f'{topic} stamp {t:.3f} < {self._last_t[topic]:.3f}')
+            return False
+        self._last_t[topic] = t
+        return True
+
+    def _publish(self, windows: list) -> None:
+        for window in windows:
+            self.pub.publish(conversions.window_to_msg(window, self.frame_id))
+        self.diag.sent(topics.IMU_WINDOWS, len(windows))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ImuWindower, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,142 @@
+"""kalman_fusion: PDR odometry + WiFi fixes + pressure -> /fused_pose (map) every 0.5 s log time.
+
+Callbacks only decode and enqueue; a reorder buffer (reorder_buffer.ReorderBuffer) hands the
+events to core.kalman_fusion.KalmanFusion in header-stamp order, ties in EVENT_ORDER, so the
+output is the one the batch path computes, whatever the replay rate. The raw /wifi scans only
+announce which fixes are pending; its subscription is created first, so that a scan is seen
+before the poses stamped after it. Nothing is published before an /initialpose. A stamp on
+/end_of_log is the last event (after everything at or before it): the filter is flushed there,
+exactly as the batch path does at the end of the log.
+"""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import FluidPressure
+from std_msgs.msg import Header, String
+
+from ipin_loc_msgs_py import MessageError, qos, topics
+
+from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core import kalman_fusion
+from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, declare_config,
+                                        load_model_bundle, relative, run_node)
+from ipin_loc_nodes.reorder_buffer import ReorderBuffer
+
+ODOM, WIFI, PRESSURE, END = 'odom', 'wifi', 'pressure', 'end'
+RELEASE_PERIOD_S = 0.05
+
+
+class KalmanFusion(Node):
+    def __init__(self) -> None:
+        super().__init__('kalman_fusion')
+        bundle = load_model_bundle(self)
+        self.config = declare_config(self, type(bundle.fusion_config), bundle.fusion_config)
+        lag_s = declare(self, 'lag', 2.0, 'Wall seconds to wait for a slower input (PDR, '
+                        'pressure, a pending WiFi fix) before going on without it.')
+        stale_after = declare(self, 'stale_after_s', 5.0,
+                              'Wall seconds of silence after which an input is reported stale.')
+        self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
+        self.frame = bundle.frame
+        self.floors = self.config.floor
+        self.filter = None
+        self.t0 = None
+        self.buffer = ReorderBuffer((*kalman_fusion.EVENT_ORDER, END), gating=(ODOM, PRESSURE),
+                                    wifi_kind=WIFI, lag_s=lag_s)
+
+        inputs = (topics.WIFI, topics.PDR_POSE, topics.WIFI_POSE, topics.PRESSURE)
+        self.diag = NodeDiagnostics(self, inputs, stale_after)
+        self.diag.extra['buffered events'] = lambda: len(self.buffer)
+        self.diag.extra['pending wifi fixes'] = lambda: self.buffer.pending_scans
+        self.diag.extra['went on without'] = lambda: dict(self.buffer.waived)
+        self.diag.extra['initialised'] = lambda: self.filter is not None
+        self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
+                                         qos.STREAM)
+        self.diag.watch_publisher(topics.FUSED_POSE, self.pub)
+        # /wifi first: the executor serves ready subscriptions in creation order.
+        self.create_subscription(String, relative(topics.WIFI), self.on_scan, qos.STREAM)
+        self.create_subscription(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
+                                 self.on_initial_pose, qos.LATCHED)
+        self.create_subscription(PoseWithCovarianceStamped, relative(topics.PDR_POSE),
+                                 self.on_odom, qos.STREAM)
+        self.create_subscription(PoseWithCovarianceStamped, relative(topics.WIFI_POSE),
+                                 self.on_wifi, qos.STREAM)
+        self.create_subscription(FluidPressure, relative(topics.PRESSURE), self.on_pressure,
+                                 qos.STREAM)
+        self.create_subscription(Header, relative(topics.END_OF_LOG), self.on_end, qos.LATCHED)
+        self.create_timer(RELEASE_PERIOD_S, self.release,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def on_scan(self, msg: String) -> None:
+        try:
+            scan = conversions.scan_from_msg(msg)
+        except MessageError:
+            return self.diag.got(topics.WIFI)  # wifi_locator drops it too: no fix to wait for
+        self.diag.got(topics.WIFI, scan.stamp)
+        if not self.buffer.announce_scan(conversions.scan_stamp_ns(scan)):
+            self.diag.drop('late', f'scan {scan.stamp:.3f} arrived after its time was passed')
+
+    def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            t0, x0, y0, floor0 = conversions.initial_pose_from_msg(msg, self.frame)
+        except MessageError as exc:
+            return self.diag.drop('initial_pose_malformed', str(exc))
+        if self.t0 == t0:
+            return
+        self.get_logger().info(f'initial pose t={t0:.3f} ({x0:.2f}, {y0:.2f}) floor {floor0}')
+        self.t0 = t0
+        self.filter = kalman_fusion.KalmanFusion(self.config, t0, x0, y0, floor0)
+        self.release()
+
+    def on_odom(self, msg: PoseWithCovarianceStamped) -> None:
+        self._enqueue(ODOM, topics.PDR_POSE, msg, conversions.odom_from_msg)
+
+    def on_wifi(self, msg: PoseWithCovarianceStamped) -> None:
+        self._enqueue(WIFI, topics.WIFI_POSE, msg,
+                      lambda m: conversions.wifi_fix_from_msg(m, self.floors))
+
+    def on_pressure(self, msg: FluidPressure) -> None:
+        self._enqueue(PRESSURE, topics.PRESSURE, msg, conversions.pressure_event_from_msg)
+
+    def on_end(self, msg: Header) -> None:
+        t_end = conversions.stamp_of(msg)
+        self.get_logger().info(f'end of log at t={t_end:.3f}')
+        self.buffer.push(END, t_end, t_end)
+        self.release()
+
+    def _enqueue(self, kind: str, topic: str, msg, decode) -> None:
+        try:
+            event = decode(msg)
+        except MessageError as exc:
+            self.diag.got(topic)
+            return self.diag.drop(f'{kind}_malformed', str(exc))
+        self.diag.got(topic, event.t)
+        if not self.buffer.push(kind, event.t, event):
+            return self.diag.drop('late', f'{topic} stamp {event.t:.3f} arrived after its time')
+        self.release()
+
+    def release(self) -> None:
+        if self.filter is None:
+            return
+        for kind, event in self.buffer.pop_ready():
+            try:
+                if kind == END:
+                    poses = self.filter.flush(event)
+                else:
+                    poses = kalman_fusion.fuse_events(self.filter, [event])
+            except ValueError as exc:  # the filter refuses it (e.g. a singular covariance)
+                self.diag.drop(f'{kind}_rejected', str(exc))
+                continue
+            for pose in poses:
+                self.pub.publish(conversions.fused_to_msg(pose, self.frame_id, self.floors))
+            self.diag.sent(topics.FUSED_POSE, len(poses))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(KalmanFusion, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

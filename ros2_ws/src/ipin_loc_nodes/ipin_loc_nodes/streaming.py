@@ -1,0 +1,278 @@
+"""`ipin-loc run` streaming: a log through the five-process graph into EST.csv.
+
+The runner process holds one ROS node: it plays the MCAP (player.play, lossless), listens to
+/initialpose (for t0), /projected_pose (the rows) and /diagnostics (start-up readiness), records
+pose topics on request, and publishes /end_of_log after the player is done. The number of rows
+is known in advance (the fusion's 0.5 s grid from t0 to the end of the log), so it stops as soon
+as the last one is in; a dead node, a stalled graph or the overall timeout end it with RunError.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ipin_loc_msgs_py import topics
+from ipin_loc_msgs_py.local_frame import quantize_seconds
+
+READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy 2-core machine
+STALL_S = 20.0  # after the player: give up when no row came for lag + this long
+
+
+class RunError(RuntimeError):
+    """The streaming run failed: the message says why (node died, timeout, bad input)."""
+
+
+@dataclass
+class Row:
+    t: float
+    x: float
+    y: float
+    z: float
+    floor: int
+
+
+@dataclass
+class StreamResult:
+    out: Path
+    rows: int
+    log_s: float
+    wall_s: float
+    play_wall_s: float
+    start_wall_s: float
+    domain_id: int
+    recorded: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Log seconds per wall second, from the first played message to the last row."""
+        return self.log_s / self.wall_s if self.wall_s > 0 else float('inf')
+
+    def summary(self) -> str:
+        text = (f'ipin-loc run: {self.rows} rows -> {self.out}; {self.log_s:.1f} s of log in '
+                f'{self.wall_s:.2f} s (real-time factor {self.real_time_factor:.1f}, graph '
+                f'start-up {self.start_wall_s:.1f} s, ROS_DOMAIN_ID {self.domain_id})')
+        if self.recorded:
+            text += f'; recorded {sum(self.recorded.values())} poses'
+        return text
+
+
+def expected_rows(t0: float, t_end: float, period_s: float) -> int:
+    """Rows of the fusion's output grid quantize(t0 + k * period) <= t_end (flush included)."""
+    if t_end < t0:
+        return 0
+    k = int((t_end - t0) / period_s) + 2
+    while k > 0 and quantize_seconds(t0 + (k - 1) * period_s) > t_end:
+        k -= 1
+    return k
+
+
+def _prepare_input(log: Path, frame, workdir: Path) -> tuple[Path, float]:
+    """(MCAP to play, t_end): a .txt is converted in the model's frame; t_end is the log's end
+    as the batch path sees it (the .txt), or the last message of an .mcap."""
+    from ipin_loc_nodes.core.getsensordata import LogfileError, parse_logfile
+    from ipin_loc_nodes.logfile_to_mcap import convert
+    from ipin_loc_nodes.mcap_ros2 import McapFormatError, read_summary
+
+    if log.suffix != '.mcap':
+        try:
+            t_end = quantize_seconds(parse_logfile(log).t_end)
+            mcap = workdir / (log.stem + '.mcap')
+            convert(log, mcap, datum=frame, datum_source='model')
+        except LogfileError as exc:
+            raise RunError(str(exc)) from None
+        return mcap, t_end
+    try:
+        summary = read_summary(log)
+    except (OSError, McapFormatError) as exc:
+        raise RunError(f'{log}: {exc}') from None
+    if topics.INITIAL_POSE not in summary.topics:
+        raise RunError(f'{log}: no {topics.INITIAL_POSE} (convert it with --model so that the '
+                       'first landmark gives the starting pose)')
+    return log, quantize_seconds(summary.end_ns * 1e-9)
+
+
+def _ready(status_by_node: dict[str, dict[str, str]], need: dict[str, tuple[str, int]]) -> list:
+    """Nodes whose publisher is not yet matched by every subscriber it must have."""
+    waiting = []
+    for node, (topic, count) in need.items():
+        values = status_by_node.get(f'ipin_loc/{node}')
+        if values is None or int(values.get(f'matched {topic}', 0)) < count:
+            waiting.append(node)
+    return waiting
+
+
+def run_streaming(args, bundle) -> StreamResult:
+    """Run one log through the graph; args as `ipin-loc run` parses them."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from std_msgs.msg import Header
+
+    from ipin_loc_msgs_py import qos
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core.estimates import Estimates, write_est_csv
+    from ipin_loc_nodes.graph import Graph
+    from ipin_loc_nodes.node_common import diagnostic_values
+    from ipin_loc_nodes.player import PlayError, PlayOptions, play
+
+    floors = bundle.fusion_config.floor
+    period = bundle.fusion_config.output_period_s
+    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 101)
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    workdir = tempfile.TemporaryDirectory(prefix='ipin-loc-run-')
+    mcap, t_end = _prepare_input(args.log, bundle.frame, Path(workdir.name))
+
+    wall0 = time.monotonic()
+    out_stream = open(os.devnull, 'w') if args.quiet else sys.stderr
+    graph = Graph(args.model, args.params, out=out_stream,
+                  overrides={'kalman_fusion': {'lag': float(args.lag)}})
+    context = rclpy.Context()
+    rclpy.init(context=context, args=[])
+    node = rclpy.create_node('ipin_loc_run', context=context)
+    rows: list[Row] = []
+    fused: list[Row] = []
+    t0: list[float] = []
+    status: dict[str, dict[str, str]] = {}
+
+    def to_row(msg) -> Row:
+        t, x, y, z, floor, _ = conversions.map_pose_from_msg(msg, floors)
+        return Row(t, x, y, z, floor)
+
+    node.create_subscription(PoseWithCovarianceStamped, topics.PROJECTED_POSE,
+                             lambda m: rows.append(to_row(m)), qos.STREAM)
+    if args.stages:
+        node.create_subscription(PoseWithCovarianceStamped, topics.FUSED_POSE,
+                                 lambda m: fused.append(to_row(m)), qos.STREAM)
+    node.create_subscription(PoseWithCovarianceStamped, topics.INITIAL_POSE,
+                             lambda m: t0.append(conversions.stamp_of(m)), qos.LATCHED)
+    node.create_subscription(
+        DiagnosticArray, topics.DIAGNOSTICS,
+        lambda m: status.update({s.name: diagnostic_values(s) for s in m.status}),
+        qos.DIAGNOSTICS)
+    recorder = None
+    if args.record:
+        from ipin_loc_nodes.recorder import PoseRecorder
+
+        recorder = PoseRecorder(node, args.record)
+    end_pub = node.create_publisher(Header, topics.END_OF_LOG, qos.LATCHED)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=_spin, args=(executor, ExternalShutdownException),
+                               daemon=True)
+    spinner.start()
+    deadline = wall0 + (args.timeout if args.timeout else 1e9)
+    stop = threading.Event()
+    extra = 1 if recorder else 0
+    need = {'imu_windower': (topics.IMU_WINDOWS, 1),
+            'deep_pdr': (topics.PDR_POSE, 1 + extra),
+            'wifi_locator': (topics.WIFI_POSE, 1 + extra),
+            'kalman_fusion': (topics.FUSED_POSE, 1 + extra + bool(args.stages)),
+            'projection': (topics.PROJECTED_POSE, 1 + extra)}
+    try:
+        graph.start()
+
+        def check(what: str) -> None:
+            dead = graph.dead()
+            if dead:
+                stop.set()
+                names = ', '.join(f'{n} (exit {rc})' for n, rc in dead.items())
+                raise RunError(f'node died {what}: {names}' + _last_lines(graph, dead))
+            if time.monotonic() > deadline:
+                stop.set()
+                raise RunError(f'timeout ({args.timeout:g} s) {what}')
+
+        ready_by = time.monotonic() + READY_TIMEOUT_S
+        while waiting := _ready(status, need):
+            check('at start-up')
+            if time.monotonic() > ready_by:
+                raise RunError(f'graph not ready after {READY_TIMEOUT_S:g} s: {waiting}')
+            time.sleep(0.1)
+        start_wall = time.monotonic() - wall0
+
+        watchdog = threading.Thread(target=_watch, args=(graph, stop), daemon=True)
+        watchdog.start()
+        options = PlayOptions(rate=args.rate or 1.0, max_speed=args.rate is None,
+                              wait_for_subscribers=(topics.IMU, topics.MAGNETIC_FIELD,
+                                                    topics.WIFI), wait_timeout=30.0)
+        play0 = time.monotonic()
+        try:
+            stats = play(mcap, options, node=node, stop=stop)
+        except PlayError as exc:
+            raise RunError(f'player: {exc}') from None
+        check('while playing')
+        if stats.interrupted:
+            raise RunError('player interrupted')
+        if stats.unacked_topics:
+            raise RunError(f'player: no acknowledgement on {stats.unacked_topics}')
+        play_wall = time.monotonic() - play0
+        msg = Header(frame_id=topics.MAP_FRAME)
+        msg.stamp = conversions.header(t_end, topics.MAP_FRAME).stamp
+        end_pub.publish(msg)
+
+        if not t0:
+            raise RunError(f'no {topics.INITIAL_POSE} received: the log needs a first landmark')
+        n_rows = expected_rows(t0[0], t_end, period)
+        last_count, last_change = -1, time.monotonic()
+        while len(rows) < n_rows:
+            check(f'with {len(rows)} of {n_rows} rows')
+            if len(rows) != last_count:
+                last_count, last_change = len(rows), time.monotonic()
+            elif time.monotonic() - last_change > args.lag + STALL_S:
+                raise RunError(f'graph stalled: {len(rows)} of {n_rows} rows after '
+                               f'{args.lag + STALL_S:g} s without a new one')
+            time.sleep(0.02)
+        wall = time.monotonic() - play0
+        time.sleep(0.2)  # a surplus row would be a bug: give it a moment to show
+        if len(rows) != n_rows:
+            raise RunError(f'{len(rows)} rows, expected {n_rows}')
+    finally:
+        stop.set()
+        if recorder is not None:
+            recorder.close()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        context.try_shutdown()
+        graph.stop()
+        workdir.cleanup()
+        if out_stream is not sys.stderr:
+            out_stream.close()
+
+    write_est_csv(args.out, Estimates.from_poses(sorted(rows, key=lambda r: r.t), bundle.frame))
+    if args.stages:
+        fused_out = args.out.with_name(args.out.stem + '.fused.csv')
+        write_est_csv(fused_out, Estimates.from_poses(sorted(fused, key=lambda r: r.t),
+                                                      bundle.frame))
+    return StreamResult(out=args.out, rows=len(rows), log_s=stats.log_duration_s, wall_s=wall,
+                        play_wall_s=play_wall, start_wall_s=start_wall, domain_id=domain_id,
+                        recorded=recorder.counts if recorder else {})
+
+
+def _spin(executor, shutdown_exc) -> None:
+    try:
+        executor.spin()
+    except shutdown_exc:
+        pass
+
+
+def _watch(graph, stop: threading.Event) -> None:
+    """Stop the player as soon as a node dies, so the run fails fast."""
+    while not stop.wait(0.2):
+        if graph.dead():
+            stop.set()
+
+
+def _last_lines(graph, dead: dict[str, int], n: int = 5) -> str:
+    lines = []
+    for name in dead:
+        graph.nodes[name].join_output(1.0)
+        lines += [f'\n  [{name}] {line}' for line in graph.nodes[name].lines[-n:]]
+    return ''.join(lines)

@@ -1,0 +1,297 @@
+"""Node tests: each node alone in its own process, fed and read by a test node in this process.
+
+Fresh rclpy context and ROS_DOMAIN_ID per test (conftest `ros_env`). Model-backed nodes use the
+tiny trained bundle of the `tiny_model` fixture.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from ipin_loc_msgs_py import AccessPoint, WifiScan, topics
+
+pytestmark = pytest.mark.ros
+
+
+# ----------------------------------------------------------------------------- pure parts
+
+
+def test_reorder_buffer_releases_in_stamp_order_and_waits_for_pending_fix():
+    from ipin_loc_nodes.reorder_buffer import ReorderBuffer
+
+    now = [0.0]
+    buf = ReorderBuffer(('pressure', 'wifi', 'odom', 'end'), gating=('odom', 'pressure'),
+                        wifi_kind='wifi', lag_s=2.0, clock=lambda: now[0])
+    buf.announce_scan(int(1.0e9))
+    assert buf.push('pressure', 0.5, 'p0.5')
+    assert buf.push('odom', 1.5, 'o1.5')  # pressure only at 0.5: nothing beyond it yet
+    assert buf.pop_ready() == [('pressure', 'p0.5')]
+    assert buf.push('pressure', 1.5, 'p1.5')
+    assert buf.pop_ready() == []  # the fix of the scan at 1.0 is pending
+    assert buf.push('wifi', 1.0, 'w1.0')
+    assert buf.pop_ready() == [('wifi', 'w1.0'), ('pressure', 'p1.5'), ('odom', 'o1.5')]
+    assert not buf.push('odom', 1.2, 'late')  # its place was passed
+    assert buf.late['odom'] == 1
+
+
+def test_reorder_buffer_goes_on_without_a_silent_input():
+    from ipin_loc_nodes.reorder_buffer import ReorderBuffer
+
+    now = [0.0]
+    buf = ReorderBuffer(('pressure', 'wifi', 'odom'), gating=('odom', 'pressure'),
+                        wifi_kind='wifi', lag_s=2.0, clock=lambda: now[0])
+    buf.push('pressure', 1.0, 'p1')
+    buf.push('odom', 1.0, 'o1')
+    buf.announce_scan(int(2.0e9))
+    buf.push('pressure', 3.0, 'p3')
+    buf.push('odom', 3.0, 'o3')
+    assert buf.pop_ready() == [('pressure', 'p1'), ('odom', 'o1')]
+    now[0] = 1.0
+    assert buf.pop_ready() == []  # waiting for the fix of the scan at 2.0
+    now[0] = 2.5  # no fix for more than lag: the locator is gone
+    assert buf.pop_ready() == [('pressure', 'p3'), ('odom', 'o3')]
+    assert buf.waived['scan'] == 1
+    buf.push('odom', 3.5, 'o3.5')
+    buf.push('pressure', 4.0, 'p4')  # then the PDR stream falls silent (end of the log)
+    assert buf.pop_ready() == [('odom', 'o3.5')]
+    now[0] = 4.0
+    assert buf.pop_ready() == []
+    now[0] = 4.6
+    assert buf.pop_ready() == [('pressure', 'p4')]
+
+
+def test_conversions_round_trip_exact():
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core.deep_pdr import OdomPose
+    from ipin_loc_nodes.core.floor import FloorConfig
+    from ipin_loc_nodes.core.imu_windows import ImuWindow
+    from ipin_loc_nodes.core.wifi_features import WifiFix
+
+    rng = np.random.default_rng(0)
+    data = rng.normal(size=(16, 50)).astype(np.float32)
+    back = conversions.window_from_msg(conversions.window_to_msg(ImuWindow(12.5, data), 'phone'))
+    assert back.t_end == 12.5 and np.array_equal(back.data, data)
+
+    cov = np.array([[0.3, 0.01], [0.01, 0.2]])
+    odom = conversions.odom_from_msg(conversions.odom_to_msg(
+        OdomPose(t=3.25, x=1.0 / 3, y=-2.0, yaw=0.5, cov=cov), 'odom'))
+    assert (odom.t, odom.x, odom.y) == (3.25, 1.0 / 3, -2.0) and np.array_equal(odom.cov, cov)
+
+    floors = FloorConfig(floor_z={0: 0.0, 1: 3.7, 2: 8.1})
+    fix = WifiFix(t=7.125, x=4.2, y=-1.1, floor=2, cov=cov, valid=True,
+                  floor_prob={0: 0.1, 1: 0.2, 2: 0.7})
+    event = conversions.wifi_fix_from_msg(conversions.wifi_fix_to_msg(fix, 'map', floors), floors)
+    assert (event.t, event.x, event.y, event.floor, event.valid) == (7.125, 4.2, -1.1, 2, True)
+    assert abs(event.floor_prob - 0.7) < 1e-12
+    invalid = WifiFix(t=8.0, x=math.nan, y=math.nan, floor=0, cov=np.full((2, 2), np.nan),
+                      valid=False, floor_prob={})
+    msg = conversions.wifi_fix_to_msg(invalid, 'map', floors)
+    assert msg.pose.covariance[0] == -1.0
+    assert not conversions.wifi_fix_from_msg(msg, floors).valid
+    for floor in (-1, 0, 1, 2, 3):
+        assert conversions.floor_of_z(floors.z_of(floor), floors) == floor
+
+
+# ----------------------------------------------------------------------------- harness
+
+
+class Harness:
+    """A test node in a fresh context, spun in a thread; helpers to publish and collect."""
+
+    def __init__(self) -> None:
+        import threading
+
+        import rclpy
+        from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=[])
+        self.node = rclpy.create_node('test_harness', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+        def spin() -> None:
+            try:
+                self.executor.spin()
+            except ExternalShutdownException:
+                pass
+
+        self.thread = threading.Thread(target=spin, daemon=True)
+        self.thread.start()
+        self.diagnostics: dict[str, dict[str, str]] = {}
+
+    def publisher(self, msg_type, topic: str, qos_profile=None):
+        from ipin_loc_msgs_py import qos
+
+        return self.node.create_publisher(msg_type, topic, qos_profile or qos.STREAM)
+
+    def collect(self, msg_type, topic: str, qos_profile=None) -> list:
+        from ipin_loc_msgs_py import qos
+
+        got: list = []
+        self.node.create_subscription(msg_type, topic, got.append, qos_profile or qos.STREAM)
+        return got
+
+    def watch_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from ipin_loc_msgs_py import qos
+        from ipin_loc_nodes.node_common import diagnostic_values
+
+        def on(msg) -> None:
+            for status in msg.status:
+                self.diagnostics[status.name] = {**diagnostic_values(status),
+                                                 '_level': int.from_bytes(status.level, 'little')
+                                                 if isinstance(status.level, bytes)
+                                                 else int(status.level),
+                                                 '_message': status.message}
+
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on, qos.DIAGNOSTICS)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def wait_for(predicate, timeout: float = 20.0, what: str = 'condition') -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(0.02)
+
+
+def start_node(name: str, env: dict, model_dir=None, **params) -> subprocess.Popen:
+    from ipin_loc_nodes.graph import node_command
+
+    return subprocess.Popen(node_command(name, model_dir, overrides=params), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop_node(proc: subprocess.Popen, wait_exit: bool = False) -> str:
+    """SIGINT the node (or, with wait_exit, wait for it to end on its own); its output."""
+    import signal
+
+    if wait_exit:
+        try:
+            return proc.communicate(timeout=60)[0]
+        except subprocess.TimeoutExpired:
+            pass
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out
+
+
+@pytest.fixture
+def harness(ros_env):
+    h = Harness()
+    yield h
+    h.close()
+
+
+def imu_msg(t: float, accel, gyro, quat):
+    from sensor_msgs.msg import Imu
+
+    from ipin_loc_nodes.conversions import header
+
+    msg = Imu(header=header(t, topics.PHONE_FRAME))
+    (msg.linear_acceleration.x, msg.linear_acceleration.y,
+     msg.linear_acceleration.z) = (float(v) for v in accel)
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (
+        float(v) for v in gyro)
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = (
+        float(v) for v in quat)
+    return msg
+
+
+def mag_msg(t: float, field):
+    from sensor_msgs.msg import MagneticField
+
+    from ipin_loc_nodes.conversions import header
+
+    msg = MagneticField(header=header(t, topics.PHONE_FRAME))
+    msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = (float(v) for v in field)
+    return msg
+
+
+# ----------------------------------------------------------------------------- imu_windower
+
+
+def test_imu_windower_node_matches_core_and_counts_bad_input(ros_env, harness):
+    from sensor_msgs.msg import Image, Imu, MagneticField
+
+    from ipin_loc_nodes.core.imu_windows import ImuWindower, WindowConfig
+
+    rng = np.random.default_rng(1)
+    t_imu = 1000.0 + np.arange(400) * 0.01  # 100 Hz for 4 s
+    t_mag = 1000.0 + np.arange(200) * 0.02
+    acc = rng.normal(size=(400, 3)) + [0, 0, 9.8]
+    gyro = rng.normal(scale=0.1, size=(400, 3))
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (400, 1))
+    field = rng.normal(scale=1e-6, size=(200, 3)) + [2e-5, 0, -4e-5]
+
+    core = ImuWindower(WindowConfig())
+    expected = []
+    for i in np.argsort(np.concatenate([t_imu, t_mag]), kind='stable'):
+        expected += (core.add_imu(t_imu[i], acc[i], gyro[i], quat[i]) if i < 400
+                     else core.add_mag(t_mag[i - 400], field[i - 400]))
+
+    harness.watch_diagnostics()
+    windows = harness.collect(Image, topics.IMU_WINDOWS)
+    imu_pub = harness.publisher(Imu, topics.IMU)
+    mag_pub = harness.publisher(MagneticField, topics.MAGNETIC_FIELD)
+    proc = start_node('imu_windower', ros_env)
+    try:
+        wait_for(lambda: imu_pub.get_subscription_count() and mag_pub.get_subscription_count()
+                 and harness.node.count_publishers(topics.IMU_WINDOWS), 30, 'imu_windower')
+        time.sleep(0.3)
+        for i in range(200):
+            mag_pub.publish(mag_msg(t_mag[i], field[i]))
+        for i in range(400):
+            imu_pub.publish(imu_msg(t_imu[i], acc[i], gyro[i], quat[i]))
+            if i == 100:
+                imu_pub.publish(imu_msg(t_imu[i] + 0.001, [math.nan, 0, 9.8], gyro[i], quat[i]))
+                imu_pub.publish(imu_msg(t_imu[i] - 0.5, acc[i], gyro[i], quat[i]))
+        wait_for(lambda: len(windows) >= len(expected), 20, 'windows')
+        name = 'ipin_loc/imu_windower'
+        wait_for(lambda: harness.diagnostics.get(name, {}).get('received /imu') == '402', 10,
+                 'diagnostics')
+        diag = harness.diagnostics[name]
+        assert proc.poll() is None, 'the node must survive bad input'
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert len(expected) == 6 and len(windows) == len(expected)
+    for msg, win in zip(windows, expected):
+        assert (msg.height, msg.width, msg.encoding) == (16, 50, '32FC1')
+        assert msg.header.frame_id == topics.PHONE_FRAME
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        assert abs(t - win.t_end) < 1e-9
+        assert np.array_equal(np.frombuffer(bytes(msg.data), '<f4').reshape(16, 50), win.data)
+    assert diag['dropped imu_malformed'] == '1' and diag['dropped out_of_order'] == '1'
+    assert diag[f'published {topics.IMU_WINDOWS}'] == str(len(expected))
+    assert 'dropped (out_of_order' in out and 'dropped (imu_malformed' in out
+
+
+def test_model_nodes_exit_with_the_missing_file_named(ros_env, tmp_path):
+    names = ('deep_pdr', 'wifi_locator', 'kalman_fusion', 'projection')
+    procs = [start_node(name, ros_env, tmp_path / 'no_model') for name in names]
+    for proc in procs:
+        out = stop_node(proc, wait_exit=True)
+        assert proc.returncode == 2, out
+        assert 'no_model' in out and 'cannot start' in out and 'Traceback' not in out
+    (tmp_path / 'empty').mkdir()
+    proc = start_node('deep_pdr', ros_env, tmp_path / 'empty')
+    out = stop_node(proc, wait_exit=True)
+    assert proc.returncode == 2 and 'manifest.json' in out, out
