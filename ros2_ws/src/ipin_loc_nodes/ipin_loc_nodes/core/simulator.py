@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.signal import butter, sosfiltfilt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial.transform import Rotation
@@ -354,12 +353,12 @@ def plan_route(building: Building, walker: Walker, rng: np.random.Generator,
 
 def _band_noise(rng: np.random.Generator, n: int, lo_hz: float | None, hi_hz: float,
                 std: float, dims: int = 3) -> np.ndarray:
-    """Gaussian noise band-limited to [lo_hz, hi_hz] at FINE_HZ, scaled to `std`, (n, dims)."""
-    if lo_hz is None:
-        sos = butter(2, hi_hz, btype='lowpass', fs=FINE_HZ, output='sos')
-    else:
-        sos = butter(2, [lo_hz, hi_hz], btype='bandpass', fs=FINE_HZ, output='sos')
-    x = sosfiltfilt(sos, rng.normal(size=(n, dims)), axis=0)
+    """Gaussian noise with a spectrum of about [lo_hz, hi_hz] at FINE_HZ, scaled to `std`,
+    (n, dims): a difference of Gaussian smoothings, free of the start-up transients that a
+    recursive filter this narrow has."""
+    x = gaussian_filter1d(rng.normal(size=(n, dims)), FINE_HZ / (2.0 * np.pi * hi_hz), axis=0)
+    if lo_hz is not None:
+        x -= gaussian_filter1d(x, FINE_HZ / (2.0 * np.pi * lo_hz), axis=0, mode='nearest')
     return x * (std / np.maximum(x.std(axis=0), 1e-12))
 
 
