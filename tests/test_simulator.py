@@ -99,7 +99,8 @@ def test_same_seed_identical_other_seed_different(tmp_path):
     for pa, pb, pc in zip(a, b, c):
         assert pa.read_bytes() == pb.read_bytes()
         assert pa.read_bytes() != pc.read_bytes()
-    assert (tmp_path / 'a/building.json').read_bytes() == (tmp_path / 'b/building.json').read_bytes()
+    building = [(tmp_path / d / 'building.json').read_bytes() for d in 'ab']
+    assert building[0] == building[1]
     assert a[0].read_bytes() != a[1].read_bytes()  # train and test are different walks
 
 

@@ -191,7 +191,8 @@ def make_building(rng: np.random.Generator) -> Building:
     earth = np.array([horizontal * np.sin(declination), horizontal * np.cos(declination),
                       vertical])
     n_dist = 15 * n_floors
-    centres = np.column_stack([rng.uniform(lo[0], hi[0], n_dist), rng.uniform(lo[1], hi[1], n_dist),
+    centres = np.column_stack([rng.uniform(lo[0], hi[0], n_dist),
+                               rng.uniform(lo[1], hi[1], n_dist),
                                rng.integers(0, n_floors, n_dist) * frame.floor_height_m
                                + rng.uniform(-0.5, 1.5, n_dist)])
     return Building(
@@ -498,7 +499,8 @@ def _header(created: str) -> list[str]:
     return [
         "% LogFile created by the 'GetSensorData' App for Android.",
         f'% Date of creation: {created}',
-        '% Developed by LOPSI research group at CAR-CSIC, Spain (http://www.car.upm-csic.es/lopsi)',
+        '% Developed by LOPSI research group at CAR-CSIC, Spain '
+        '(http://www.car.upm-csic.es/lopsi)',
         '% Version 2.21 July 2021',
         '% Synthetic logfile written by ipin-loc simulate (same format as GetSensorData 2.21)',
         '%',
