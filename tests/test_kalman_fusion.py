@@ -227,3 +227,20 @@ def test_bad_input_raises_clear_errors():
         FusionConfig(gate_probability=1.0)
     with pytest.raises(ValueError, match='t0'):
         KalmanFusion(FusionConfig(), float('inf'), 0.0, 0.0, 0)
+
+
+def test_wifi_fix_objects_with_a_floor_distribution():
+    from types import SimpleNamespace
+
+    from ipin_loc_nodes.core.kalman_fusion import events_from, floor_probability
+
+    assert floor_probability({0: 0.3, -2: 0.7}, -2) == 0.7
+    assert floor_probability({0: 1.0}, -1) == 0.0 and floor_probability({}, 0) == 1.0
+    fix = SimpleNamespace(t=2.0, x=2.0, y=0.0, cov=WIFI_COV, floor=0, valid=True,
+                          floor_prob={0: 0.9, -2: 0.1})
+    fusion = KalmanFusion(FusionConfig(), 0.0, 0.0, 0.0, 0)
+    fusion.add_wifi(fix)
+    fusion.add_odom(SimpleNamespace(t=2.5, x=2.5, y=0.0, cov=np.zeros((2, 2))))
+    assert fusion.counters['wifi_applied'] == 1
+    (event,) = events_from(wifi_fixes=[fix])
+    assert event.floor_prob == 0.9

@@ -70,7 +70,8 @@ def write_est_csv(path: str | Path, est: Estimates) -> None:
                              f'({est.t[i]!r} -> {est.t[i + 1]!r})')
     for name, c in zip(HEADER, cols):
         if name != 'floor' and not np.all(np.isfinite(c)):
-            raise EstimatesError(f'{path}: non-finite {name} at row {int(np.argmin(np.isfinite(c)))}')
+            row = int(np.argmin(np.isfinite(c)))
+            raise EstimatesError(f'{path}: non-finite {name} at row {row}')
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open('w', newline='') as fh:

@@ -16,8 +16,8 @@ quantize_seconds(t0 + k * output_period_s) once the odom stream has reached each
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Iterable, Union
+from dataclasses import dataclass
+from typing import Iterable, Mapping, Union
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -132,6 +132,14 @@ def _cov2(cov, what: str) -> np.ndarray:
     return 0.5 * (c + c.T)
 
 
+def floor_probability(floor_prob, floor: int) -> float:
+    """The probability of `floor`: floor_prob is that number, or a dict floor -> probability
+    (the WiFi locator's WifiFix.floor_prob); an empty dict means unknown, taken as sure."""
+    if isinstance(floor_prob, Mapping):
+        return float(floor_prob.get(floor, 0.0)) if floor_prob else 1.0
+    return float(floor_prob)
+
+
 def _clip_psd(c: np.ndarray, min_var: float = 0.0) -> np.ndarray:
     w, v = np.linalg.eigh(c)
     return (v * np.maximum(w, min_var)) @ v.T
@@ -235,15 +243,16 @@ class KalmanFusion:
 
     def add_wifi(self, t, x: float | None = None, y: float | None = None, cov=None,
                  floor: int | None = None, valid: bool = True,
-                 floor_prob: float = 1.0) -> list[FusedPose]:
+                 floor_prob: float | Mapping[int, float] = 1.0) -> list[FusedPose]:
         """A WiFi fix (map frame, m; cov 2x2 m^2). Applied once odom reaches t.
 
         Also add_wifi(fix) with anything that has t, x, y, cov, floor, valid (and optionally
-        floor_prob): the WiFi locator's WifiFix."""
+        floor_prob): the WiFi locator's WifiFix. floor_prob: see floor_probability."""
         if x is None:
             fix = t
             t, x, y, cov, floor, valid = fix.t, fix.x, fix.y, fix.cov, fix.floor, fix.valid
             floor_prob = getattr(fix, 'floor_prob', 1.0)
+        floor_prob = floor_probability(floor_prob, floor)
         t = self._check_time(t, 'wifi')
         self.counters['wifi'] += 1
         if not valid:
@@ -346,7 +355,8 @@ class KalmanFusion:
         S = self.kf.H @ self.kf.P @ self.kf.H.T + R  # noqa: N806
         d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
         if d2 > self._gate:
-            if cfg.max_consecutive_gated == 0 or self._consecutive_gated < cfg.max_consecutive_gated:
+            limit = cfg.max_consecutive_gated
+            if limit == 0 or self._consecutive_gated < limit:
                 self._consecutive_gated += 1
                 self.counters['wifi_gated'] += 1
                 return
@@ -393,7 +403,8 @@ def events_from(odom_poses: Iterable = (), wifi_fixes: Iterable = (),
     events: list[Event] = [OdomEvent(float(p.t), float(p.x), float(p.y), np.asarray(p.cov))
                            for p in odom_poses]
     events += [WifiEvent(float(f.t), float(f.x), float(f.y), np.asarray(f.cov), int(f.floor),
-                         bool(f.valid), float(getattr(f, 'floor_prob', 1.0)))
+                         bool(f.valid), floor_probability(getattr(f, 'floor_prob', 1.0),
+                                                         int(f.floor)))
                for f in wifi_fixes]
     events += [PressureEvent(float(t), float(p)) for t, p in zip(pressure_t, pressure_pa)]
     return events
