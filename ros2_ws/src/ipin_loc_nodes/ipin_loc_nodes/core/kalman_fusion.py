@@ -285,8 +285,9 @@ class KalmanFusion:
             _, xy, cov = self._odom_ref
         else:
             xy, cov = np.zeros(2), np.zeros((2, 2))
+        out = self.add_odom(t_end, float(xy[0]), float(xy[1]), cov)
         self.counters['odom'] -= 1  # the stand-still step is not an odom message
-        return self.add_odom(t_end, float(xy[0]), float(xy[1]), cov)
+        return out
 
     # --- filter ----------------------------------------------------------------------------
     def _enqueue(self, event: Event) -> None:
