@@ -49,7 +49,8 @@ def _read_anyreader(path: Path) -> dict[str, list]:
     out: dict[str, list] = {}
     with AnyReader([path]) as reader:
         for conn, log_time, raw in reader.messages():
-            out.setdefault(conn.topic, []).append((log_time, reader.deserialize(raw, conn.msgtype)))
+            msg = reader.deserialize(raw, conn.msgtype)
+            out.setdefault(conn.topic, []).append((log_time, msg))
     return out
 
 

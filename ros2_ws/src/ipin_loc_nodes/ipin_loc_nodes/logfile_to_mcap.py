@@ -103,7 +103,8 @@ class _Messages:
         self.rank = {topic: i for i, (topic, _, _) in enumerate(TOPIC_ORDER)}
         T = self.store.types
         self.Time, self.Header = T['builtin_interfaces/msg/Time'], T['std_msgs/msg/Header']
-        self.Vector3, self.Quaternion = T['geometry_msgs/msg/Vector3'], T['geometry_msgs/msg/Quaternion']
+        self.Vector3 = T['geometry_msgs/msg/Vector3']
+        self.Quaternion = T['geometry_msgs/msg/Quaternion']
 
     def _header(self, sec: int, nanosec: int, frame_id: str):
         return self.Header(stamp=self.Time(sec=sec, nanosec=nanosec), frame_id=frame_id)

@@ -161,7 +161,8 @@ def qos_profile_dict(durability: str = 'volatile', reliability: str = 'reliable'
 
 
 def qos_profiles_yaml(profiles: list[dict]) -> str:
-    """YAML as yaml-cpp's Dump writes rosbag2's offered_qos_profiles (block style, no final \\n)."""
+    """YAML as yaml-cpp's Dump writes rosbag2's offered_qos_profiles (block style, no
+    final newline)."""
     return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).rstrip('\n')
 
 
@@ -280,7 +281,7 @@ def read_summary(path: str | Path) -> BagSummary:
         for cid, channel in sorted(summary.channels.items()):
             schema = summary.schemas.get(channel.schema_id)
             if schema is None or channel.message_encoding != MESSAGE_ENCODING:
-                raise McapFormatError(f'{path}: channel {channel.topic} is not a ROS 2 CDR channel')
+                raise McapFormatError(f'{path}: channel {channel.topic} is not ROS 2 CDR')
             topics[channel.topic] = TopicInfo(
                 topic=channel.topic, msgtype=full_type_name(schema.name),
                 qos_profiles=parse_qos_profiles(channel.metadata.get('offered_qos_profiles', '')),
