@@ -82,3 +82,25 @@ def sim_logfile(tmp_path_factory) -> Path:
         path.write_text(_fallback_log_text(), encoding='utf-8')
         return path
     return simulate(out_dir, seed=7, n_train=1, n_test=0, duration_s=100.0)[0]
+
+
+@pytest.fixture(scope='session')
+def sim_dir(tmp_path_factory) -> Path:
+    """A small simulated building: 4 training logs and 1 test log (seed 3)."""
+    from ipin_loc_nodes.core.simulator import simulate
+
+    out = tmp_path_factory.mktemp('sim')
+    simulate(out, seed=3, n_train=4, n_test=1)
+    return out
+
+
+@pytest.fixture(scope='session')
+def tiny_bundle(sim_dir, tmp_path_factory) -> Path:
+    """A model bundle trained briefly on sim_dir's training logs (tiny epochs: for tests)."""
+    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs, train_bundle
+
+    logs = load_logs([p for p in find_logs([sim_dir]) if 'train' in p.name],
+                     progress=lambda _m: None)
+    out = tmp_path_factory.mktemp('model') / 'bundle'
+    return train_bundle(logs, out, TrainConfig(pdr_epochs=4, wifi_max_epochs=80),
+                        progress=lambda _m: None)

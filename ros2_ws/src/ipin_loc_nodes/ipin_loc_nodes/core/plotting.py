@@ -76,7 +76,7 @@ def plot_trajectory(out_png: str | Path, title: str, landmarks: Track,
         ax.plot(landmarks.xy[on, 0], landmarks.xy[on, 1], 'k--', lw=0.8, alpha=0.6, zorder=2)
         ax.scatter(landmarks.xy[on, 0], landmarks.xy[on, 1], s=36, c='k', marker='o',
                    label='landmarks (ground truth)', zorder=5)
-        if len(landmarks.t):
+        if len(landmarks.t) and int(landmarks.floor[0]) == floor:
             ax.scatter(*landmarks.xy[0], s=120, marker='*', c='gold', ec='k', zorder=6,
                        label='initial pose')
         ax.set_xlim(lo[0], hi[0])

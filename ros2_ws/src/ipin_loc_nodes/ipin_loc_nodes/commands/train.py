@@ -1,0 +1,48 @@
+"""Train the deep PDR, the WiFi VAE, the classic baselines and the projection paths on
+GetSensorData logs with landmarks, and write a model bundle (manifest.json + weights)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = 'train all models on logfiles and write a model bundle'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--logs', nargs='+', required=True, metavar='DIR',
+                        help='folders of GetSensorData logs (every *.txt) or single logs')
+    parser.add_argument('--out', required=True, metavar='MODEL_DIR', help='bundle to write')
+    parser.add_argument('--pdr', choices=('cnn', 'lstm'), default='cnn',
+                        help='deep PDR network: CNN or bidirectional LSTM (default cnn)')
+    parser.add_argument('--input', choices=('raw', 'rp'), default='raw',
+                        help='PDR input: raw window or recurrence plots (default raw)')
+    parser.add_argument('--labels', choices=('steps', 'constant'), default='steps',
+                        help='pseudo labels: speed following detected steps, or constant')
+    parser.add_argument('--labelled-fraction', type=float, default=0.15, metavar='F',
+                        help='fraction of WiFi scans whose position the VAE may use (0.15)')
+    parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs (30)')
+    parser.add_argument('--exclude', nargs='*', default=[], metavar='PATTERN',
+                        help='leave out logs whose file name contains PATTERN '
+                        '(e.g. repetition03 for the validation split)')
+
+
+def run(args: argparse.Namespace) -> int:
+    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs, train_bundle
+
+    if not 0.0 < args.labelled_fraction <= 1.0:
+        print('ipin-loc train: --labelled-fraction must be in (0, 1]', file=sys.stderr)
+        return 2
+    try:
+        paths = [p for p in find_logs(args.logs)
+                 if not any(pat in p.name for pat in args.exclude)]
+        logs = load_logs(paths)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f'ipin-loc train: {exc}', file=sys.stderr)
+        return 2
+    config = TrainConfig(pdr_arch='bilstm' if args.pdr == 'lstm' else 'cnn',
+                         pdr_input=args.input, pdr_labels=args.labels, pdr_epochs=args.epochs,
+                         labelled_fraction=args.labelled_fraction, seed=args.seed)
+    train_bundle(logs, args.out, config)
+    return 0
