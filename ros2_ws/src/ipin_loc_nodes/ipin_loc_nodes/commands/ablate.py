@@ -1,0 +1,63 @@
+"""Ablation in the layout of the paper's Table 1 on the IPIN 2023 validation split: train on
+repetitions 01-02 plus trials 51 and 52, validate on every repetition 03. Prints and writes a
+Markdown table (classic baseline, deep PDR alone, WiFi alone, KF, KF + projection, CNN vs
+BiLSTM, raw vs recurrence plots, step vs constant-speed pseudo labels) and one trajectory PNG
+per validation log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+HELP = 'ablation table (paper Table 1 layout) on the validation split'
+REPO = Path(__file__).resolve().parents[5]
+DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--data', default=str(DEFAULT_DATA), metavar='DIR',
+                        help='folder of GetSensorData logs (default: ../shared/data/ipin2023/'
+                        'logfiles next to the repository)')
+    parser.add_argument('--val-pattern', default='repetition03', metavar='TEXT',
+                        help='logs whose name contains TEXT are validation (default '
+                        '%(default)s); the others train')
+    parser.add_argument('--out', default='out/ablation', metavar='DIR',
+                        help='where models, ablation.md, ablation.json and trajectories/ go')
+    parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs (30)')
+    parser.add_argument('--seed', type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ipin_loc_nodes.core.ablation import format_rows, rows_json, run_ablation
+    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs
+
+    data = Path(args.data)
+    if not data.is_dir():
+        print(f'ipin-loc ablate: {data}: no such folder of logs', file=sys.stderr)
+        return 2
+    paths = find_logs([data])
+    train = load_logs([p for p in paths if args.val_pattern not in p.name])
+    val = load_logs([p for p in paths if args.val_pattern in p.name])
+    print(f'[ablate] {len(train)} training logs, {len(val)} validation logs '
+          f'({sum(len(v.posi) - 1 for v in val)} scored landmarks)')
+    started = time.perf_counter()
+    rows, pngs = run_ablation(train, val, args.out,
+                              TrainConfig(pdr_epochs=args.epochs, seed=args.seed))
+    minutes = (time.perf_counter() - started) / 60
+    table = format_rows(rows)
+    machine = f'{platform.machine()}, {__import__("os").cpu_count()} cores, Python ' \
+              f'{platform.python_version()}'
+    footer = (f'\nValidation: {len(val)} logs matching {args.val_pattern!r}; pooled IPIN metric '
+              f'(15 m per floor). Made by `ipin-loc ablate --data {args.data}` in '
+              f'{minutes:.1f} min on {machine}, {time.strftime("%Y-%m-%d")}.\n')
+    out = Path(args.out)
+    (out / 'ablation.md').write_text(table + '\n' + footer)
+    (out / 'ablation.json').write_text(json.dumps(rows_json(rows), indent=2) + '\n')
+    print(table)
+    print(footer)
+    print(f'trajectory PNGs: {pngs}/')
+    return 0

@@ -1,0 +1,130 @@
+"""The main job, end to end: simulate a small building (or take --data logs), train every model,
+stream each test log through the ROS 2 graph with the MCAP player (`ipin-loc run`, not
+--batch), and print the error of every stage plus a trajectory PNG per test log.
+
+With --data DIR (a folder of GetSensorData logs with landmarks, e.g. the IPIN 2023 logs) it
+trains on the validation split's training logs and tests on the logs matching --val-pattern.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HELP = 'simulate (or take --data), train, stream through the graph, score and plot'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--data', metavar='DIR',
+                        help='folder of real GetSensorData logs instead of the simulator')
+    parser.add_argument('--val-pattern', default='repetition03', metavar='TEXT',
+                        help='with --data: test logs are those whose name contains TEXT')
+    parser.add_argument('--out', default='demo_out', metavar='DIR', help='work folder')
+    parser.add_argument('--seed', type=int, default=0, help='simulator and training seed')
+    parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs')
+    parser.add_argument('--rate', type=float, metavar='R',
+                        help='replay speed for the graph (default: --max)')
+    parser.add_argument('--max-test-logs', type=int, default=None, metavar='N',
+                        help='stream at most N test logs (default: all)')
+
+
+def _step(n: int, total: int, text: str) -> None:
+    print(f'\n=== [{n}/{total}] {text}', flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ipin_loc_nodes.core.estimates import read_est_csv
+    from ipin_loc_nodes.core.evaluation import pooled, stage_errors, stage_tracks
+    from ipin_loc_nodes.core.getsensordata import parse_logfile
+    from ipin_loc_nodes.core.landmarks import landmarks_of
+    from ipin_loc_nodes.core.metrics import ErrorStats, estimate_at, ipin_errors
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+    from ipin_loc_nodes.core.pipeline import Localizer, run_batch
+    from ipin_loc_nodes.core.plotting import Track, plot_trajectory
+    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs, train_bundle
+
+    started = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    total = 5
+    if args.data:
+        _step(1, total, f'logs from {args.data}')
+        paths = find_logs([args.data])
+        train_paths = [p for p in paths if args.val_pattern not in p.name]
+        test_paths = [p for p in paths if args.val_pattern in p.name]
+    else:
+        from ipin_loc_nodes.core.simulator import simulate
+
+        _step(1, total, f'simulating a building and 5 walks (seed {args.seed})')
+        sim = out / 'sim'
+        paths = simulate(sim, seed=args.seed, n_train=4, n_test=1)
+        train_paths = [p for p in paths if 'train' in p.name]
+        test_paths = [p for p in paths if 'test' in p.name]
+    if args.max_test_logs:
+        test_paths = test_paths[:args.max_test_logs]
+    if not train_paths or not test_paths:
+        print('ipin-loc demo: need training and test logs', file=sys.stderr)
+        return 2
+    print(f'{len(train_paths)} training logs, {len(test_paths)} test logs')
+
+    _step(2, total, 'training deep PDR, WiFi VAE, baselines and projection paths')
+    model = out / 'model'
+    train_bundle(load_logs(train_paths), model,
+                 TrainConfig(pdr_epochs=args.epochs, seed=args.seed))
+
+    _step(3, total, 'streaming each test log through the ROS 2 graph (ipin-loc run)')
+    est_dir = out / 'est'
+    est_dir.mkdir(exist_ok=True)
+    speed = ['--rate', str(args.rate)] if args.rate else ['--max']
+    for i, p in enumerate(test_paths, 1):
+        print(f'--- log {i}/{len(test_paths)}: {p.name}', flush=True)
+        cmd = [sys.executable, '-m', 'ipin_loc_nodes.cli', 'run', '--model', str(model),
+               '--log', str(p), '--out', str(est_dir / f'{p.stem}.csv'), '--quiet', *speed]
+        if subprocess.call(cmd) != 0:
+            print(f'ipin-loc demo: streaming run failed on {p}', file=sys.stderr)
+            return 1
+
+    _step(4, total, 'scoring every stage (batch replay of the same core objects)')
+    bundle = load_bundle(model)
+    loc = Localizer.from_bundle(bundle)
+    per_log, streamed, max_diff = [], [], 0.0
+    png_dir = out / 'trajectories'
+    for p in test_paths:
+        full = parse_logfile(p)
+        res = run_batch(loc, full.without_landmarks())
+        errs = stage_errors(res, full, loc.frame)
+        est = read_est_csv(est_dir / f'{p.stem}.csv')
+        lm = landmarks_of(full, loc.frame)
+        xy, floor = estimate_at(lm.t[1:], est.t, est.xy, est.floor)
+        errs['graph'] = ipin_errors(xy, floor, lm.xy[1:], lm.floor[1:])
+        n = min(len(est), len(res.estimates))
+        diff = np.hypot(est.x[:n] - res.estimates.x[:n], est.y[:n] - res.estimates.y[:n])
+        max_diff = max(max_diff, float(diff.max()) if n else 0.0)
+        if len(est) != len(res.estimates):
+            print(f'  {p.name}: graph wrote {len(est)} rows, batch {len(res.estimates)}')
+        per_log.append(errs)
+        tracks, wifi = stage_tracks(res)
+        p75 = {k: float(np.percentile(v, 75)) for k, v in errs.items()}
+        _step_png = plot_trajectory(png_dir / f'{p.stem}.png', p.stem,
+                                    Track(lm.t, lm.xy, lm.floor), tracks, wifi, p75)
+        streamed.append(_step_png)
+
+    _step(5, total, 'results')
+    stats = pooled(per_log)
+    stats['graph'] = ErrorStats.of(np.concatenate([d['graph'] for d in per_log]))
+    names = {'pdr': 'deep PDR alone', 'wifi': 'WiFi VAE alone', 'kf': 'Kalman fusion',
+             'projected': 'KF + projection (batch)', 'graph': 'ROS 2 graph output (EST.csv)'}
+    print(f'{"stage":32s} {"n":>4s} {"mean":>7s} {"median":>7s} {"p75":>7s} {"p90":>7s}')
+    for key, label in names.items():
+        s = stats.get(key)
+        if s is not None:
+            print(f'{label:32s} {s.n:4d} {s.mean:7.2f} {s.median:7.2f} {s.p75:7.2f} {s.p90:7.2f}')
+    print(f'\nstreaming vs batch: max position difference {max_diff:.2e} m over all rows')
+    print(f'estimates: {est_dir}/   trajectory PNGs: {png_dir}/')
+    print(f'demo finished in {time.perf_counter() - started:.0f} s')
+    return 0

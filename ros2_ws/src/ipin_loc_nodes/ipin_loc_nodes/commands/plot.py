@@ -1,0 +1,70 @@
+"""Draw one log's trajectory: its landmarks and an EST.csv track, and with --model every stage
+(PDR, WiFi fixes with 1-sigma ellipses, Kalman fusion, projected) from a batch run. One panel
+per floor, metres on both axes, equal aspect."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HELP = 'trajectory PNG of a log: landmarks, EST.csv, and every stage with --model'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--log', required=True, type=Path, metavar='LOG.txt',
+                        help='GetSensorData logfile with its landmarks')
+    parser.add_argument('--est', type=Path, metavar='EST.csv', help='estimated track to draw')
+    parser.add_argument('--model', metavar='MODEL_DIR',
+                        help='also run the batch pipeline and draw every stage')
+    parser.add_argument('--out', required=True, type=Path, metavar='OUT.png')
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ipin_loc_nodes.core.estimates import EstimatesError, read_est_csv
+    from ipin_loc_nodes.core.getsensordata import LogfileError, parse_logfile
+    from ipin_loc_nodes.core.landmarks import frame_for_logs, landmarks_of
+    from ipin_loc_nodes.core.plotting import Track, plot_trajectory
+
+    if args.est is None and args.model is None:
+        print('ipin-loc plot: give --est, --model or both', file=sys.stderr)
+        return 2
+    try:
+        log = parse_logfile(args.log)
+        est = read_est_csv(args.est) if args.est else None
+    except (LogfileError, EstimatesError, OSError) as exc:
+        print(f'ipin-loc plot: {exc}', file=sys.stderr)
+        return 2
+    if len(log.posi) == 0:
+        print(f'ipin-loc plot: {args.log}: no landmarks to draw against', file=sys.stderr)
+        return 2
+    tracks, wifi, errors = {}, None, None
+    if args.model:
+        from ipin_loc_nodes.core.evaluation import stage_errors, stage_tracks
+        from ipin_loc_nodes.core.model_bundle import BundleError, load_bundle
+        from ipin_loc_nodes.core.pipeline import Localizer, run_batch
+
+        try:
+            loc = Localizer.from_bundle(load_bundle(args.model))
+        except BundleError as exc:
+            print(f'ipin-loc plot: {exc}', file=sys.stderr)
+            return 2
+        frame = loc.frame
+        res = run_batch(loc, log.without_landmarks())
+        tracks, wifi = stage_tracks(res)
+        tracks.pop('wifi', None)
+        if len(log.posi) > 1:
+            errors = {k: float(np.percentile(v, 75))
+                      for k, v in stage_errors(res, log, frame).items()}
+    else:
+        frame = frame_for_logs([log])
+    if est is not None:
+        x, y = frame.to_enu(est.lat, est.lon)
+        tracks['projected'] = Track(est.t, np.column_stack([x, y]), np.asarray(est.floor, int))
+    lm = landmarks_of(log, frame)
+    out = plot_trajectory(args.out, args.log.stem, Track(lm.t, lm.xy, lm.floor), tracks, wifi,
+                          errors)
+    print(f'wrote {out}')
+    return 0

@@ -1,0 +1,140 @@
+"""The ablation of the paper's Table 1 on a train / validation split of logs.
+
+Trains the base configuration (CNN, raw windows, step-following pseudo labels, WiFi VAE) once,
+retrains only the deep PDR for each PDR variant, runs every configuration through the batch
+pipeline on every validation log, and pools the IPIN errors per row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ipin_loc_nodes.core.evaluation import pooled, stage_errors, stage_tracks
+from ipin_loc_nodes.core.getsensordata import SensorLog
+from ipin_loc_nodes.core.landmarks import landmarks_of
+from ipin_loc_nodes.core.metrics import ErrorStats
+from ipin_loc_nodes.core.model_bundle import Component, load_bundle, save_bundle
+from ipin_loc_nodes.core.pipeline import Localizer, run_batch
+from ipin_loc_nodes.core.plotting import Track, plot_trajectory
+from ipin_loc_nodes.core.training import TrainConfig, train_bundle
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A deep PDR trained differently from the base one."""
+
+    name: str
+    arch: str = 'cnn'
+    input: str = 'raw'
+    labels: str = 'steps'
+
+
+BASE = Variant('CNN, raw, step pseudo labels')
+VARIANTS = (
+    Variant('BiLSTM, raw, step pseudo labels', arch='bilstm'),
+    Variant('CNN, recurrence plots, step pseudo labels', input='rp'),
+    Variant('CNN, raw, constant-speed pseudo labels', labels='constant'),
+)
+
+
+@dataclass
+class Row:
+    group: str
+    name: str
+    stats: ErrorStats
+
+
+def _variant_bundle(base_dir: Path, out_dir: Path, train_logs: list[SensorLog], v: Variant,
+                    config: TrainConfig, progress) -> Path:
+    from ipin_loc_nodes.core.deep_pdr import PdrTrainConfig, train_pdr
+
+    base = load_bundle(base_dir)
+    progress(f'[ablate] training deep PDR variant: {v.name}')
+    model = train_pdr(train_logs, base.frame,
+                      PdrTrainConfig(arch=v.arch, input=v.input, labels=v.labels,
+                                     epochs=config.pdr_epochs, seed=config.seed),
+                      progress=progress)
+    comps = dict(base.components)
+    comps['pdr'] = Component(*model.model_state())
+    manifest = {k: v_ for k, v_ in base.manifest.items()
+                if k not in ('components', 'format_version', 'created_utc')}
+    manifest['train_config'] = {**manifest.get('train_config', {}),
+                                'pdr_arch': v.arch, 'pdr_input': v.input, 'pdr_labels': v.labels}
+    return save_bundle(out_dir, manifest, comps)
+
+
+def _evaluate(loc: Localizer, val_logs: list[SensorLog]):
+    per_log, results = [], []
+    for log in val_logs:
+        res = run_batch(loc, log.without_landmarks())
+        per_log.append(stage_errors(res, log, loc.frame))
+        results.append(res)
+    return pooled(per_log), per_log, results
+
+
+def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir: str | Path,
+                 config: TrainConfig = TrainConfig(),
+                 progress: Callable[[str], None] = print) -> tuple[list[Row], Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    base_dir = out / 'model_base'
+    train_bundle(train_logs, base_dir, config, progress=progress)
+    base = load_bundle(base_dir)
+    rows: list[Row] = []
+
+    progress('[ablate] classic pipeline (Weinberg PDR + kNN fingerprinting)')
+    classic, _, _ = _evaluate(Localizer.from_bundle(base, 'classic', 'knn'), val_logs)
+    rows += [Row('classic', 'Weinberg PDR alone', classic['pdr']),
+             Row('classic', 'kNN WiFi alone', classic['wifi']),
+             Row('classic', 'KF (Weinberg + kNN)', classic['kf']),
+             Row('classic', 'KF + projection (Weinberg + kNN)', classic['projected'])]
+
+    progress(f'[ablate] deep pipeline ({BASE.name} + WiFi VAE)')
+    deep, per_log, results = _evaluate(Localizer.from_bundle(base, 'deep', 'vae'), val_logs)
+    rows += [Row('deep', f'deep PDR alone ({BASE.name})', deep['pdr']),
+             Row('deep', 'WiFi VAE alone', deep['wifi']),
+             Row('deep', 'KF (deep PDR + VAE)', deep['kf']),
+             Row('deep', 'KF + projection (deep PDR + VAE)', deep['projected'])]
+    mixed, _, _ = _evaluate(Localizer.from_bundle(base, 'deep', 'knn'), val_logs)
+    rows.append(Row('deep', 'KF + projection (deep PDR + kNN)', mixed['projected']))
+    mixed, _, _ = _evaluate(Localizer.from_bundle(base, 'classic', 'vae'), val_logs)
+    rows.append(Row('deep', 'KF + projection (Weinberg + VAE)', mixed['projected']))
+
+    pngs = out / 'trajectories'
+    for log, res, errs in zip(val_logs, results, per_log):
+        tracks, wifi = stage_tracks(res)
+        lm = landmarks_of(log, base.frame)
+        p75 = {k: float(np.percentile(v, 75)) for k, v in errs.items()}
+        plot_trajectory(pngs / f'{Path(log.path).stem}.png', Path(log.path).stem,
+                        Track(lm.t, lm.xy, lm.floor), tracks, wifi, p75)
+
+    for v in VARIANTS:
+        vdir = _variant_bundle(base_dir, out / f'model_{v.arch}_{v.input}_{v.labels}',
+                               train_logs, v, config, progress)
+        stats, _, _ = _evaluate(Localizer.from_bundle(load_bundle(vdir), 'deep', 'vae'),
+                                val_logs)
+        rows += [Row('variant', f'deep PDR alone ({v.name})', stats['pdr']),
+                 Row('variant', f'KF + projection ({v.name} + VAE)', stats['projected'])]
+    progress(f'[ablate] done in {time.perf_counter() - started:.0f} s')
+    return rows, pngs
+
+
+def format_rows(rows: list[Row], markdown: bool = True) -> str:
+    head = '| group | configuration | n | mean (m) | median (m) | p75 (m) | p90 (m) |'
+    lines = [head, '| --- | --- | ---: | ---: | ---: | ---: | ---: |']
+    for r in rows:
+        s = r.stats
+        lines.append(f'| {r.group} | {r.name} | {s.n} | {s.mean:.2f} | {s.median:.2f} | '
+                     f'{s.p75:.2f} | {s.p90:.2f} |')
+    return '\n'.join(lines)
+
+
+def rows_json(rows: list[Row]) -> list[dict]:
+    return [{'group': r.group, 'name': r.name, **dataclasses.asdict(r.stats)} for r in rows]
