@@ -80,6 +80,15 @@ def integrator_factory(bundle: Bundle) -> Callable[[], PdrIntegrator]:
     return lambda: PdrIntegrator(cov_growth=growth)
 
 
+def single_thread_inference() -> None:
+    """One small forward pass at a time runs fastest on one thread (measured: 1.2 ms per
+    window vs 130 ms with 2 threads on a busy 2-core machine), and the node processes and the
+    batch path then also compute with the same kernels, so they agree bit for bit."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def pdr_factory(bundle: Bundle, kind: str = 'deep') -> Callable[[], Callable]:
     if kind == 'deep':
         from ipin_loc_nodes.core.deep_pdr import PdrPredictor, load_pdr
@@ -89,6 +98,7 @@ def pdr_factory(bundle: Bundle, kind: str = 'deep') -> Callable[[], Callable]:
             model = load_pdr(comp.state, comp.meta)
         except (ValueError, RuntimeError, KeyError) as exc:
             raise BundleError(f'{bundle.path / "pdr.pt"}: {exc}') from None
+        single_thread_inference()
         predictor = PdrPredictor(model)  # stateless: one instance serves every log
         return lambda: (lambda w: predictor.predict(w.data))
     if kind == 'classic':
@@ -104,6 +114,7 @@ def wifi_factory(bundle: Bundle, kind: str = 'vae') -> Callable[[], Callable]:
         from ipin_loc_nodes.core.wifi_vae import WifiLocator, load_wifi
 
         comp = bundle.component('wifi')
+        single_thread_inference()
         try:
             locator = WifiLocator(load_wifi(comp.state, comp.meta))
         except (ValueError, RuntimeError, KeyError) as exc:
