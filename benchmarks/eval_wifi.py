@@ -8,7 +8,7 @@ Train on repetitions 01, 02 and trials 51, 52; judge on every *_repetition03 log
 - covariance calibration: the fraction of scan-time errors inside the 1- and 2-sigma ellipses
   (targets 39.3 % and 86.5 %).
 
-Usage: .venv/bin/python benchmarks/eval_wifi.py [--data DIR] [--labelled 0.15 1.0] [--seed 0]
+Usage: .venv/bin/python benchmarks/eval_wifi.py [--data DIR] [--labelled 0.15 1.0] [--seeds 0 1 2]
 """
 
 from __future__ import annotations
@@ -99,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA)
     parser.add_argument('--labelled', type=float, nargs='+', default=[0.15, 1.0],
                         help='labelled fractions of the VAE training scans')
-    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--seeds', type=int, nargs='+', default=[0],
+                        help='VAE seeds (labelled subset, held-out logs, initialisation)')
     parser.add_argument('--k', type=int, default=5, help='neighbours of the kNN baseline')
     parser.add_argument('--no-vae', action='store_true', help='kNN only')
     args = parser.parse_args(argv)
@@ -123,12 +124,13 @@ def main(argv: list[str] | None = None) -> int:
         from ipin_loc_nodes.core.wifi_vae import WifiLocator, WifiTrainConfig, train_wifi_vae
 
         for frac in args.labelled:
-            t0 = time.perf_counter()
-            model = train_wifi_vae(train, frame, WifiTrainConfig(labelled_fraction=frac,
-                                                                seed=args.seed),
-                                   progress=lambda msg: print('  ' + msg, file=sys.stderr))
-            rows.append((f'VAE ({100 * frac:.0f} % labels)', time.perf_counter() - t0,
-                         evaluate(WifiLocator(model), val, frame)))
+            for seed in args.seeds:
+                t0 = time.perf_counter()
+                model = train_wifi_vae(train, frame, WifiTrainConfig(labelled_fraction=frac,
+                                                                    seed=seed),
+                                       progress=lambda msg: print('  ' + msg, file=sys.stderr))
+                rows.append((f'VAE {100 * frac:.0f} % labels s{seed}', time.perf_counter() - t0,
+                             evaluate(WifiLocator(model), val, frame)))
     print(HEADER)
     for name, secs, r in rows:
         print(format_row(name, secs, r))

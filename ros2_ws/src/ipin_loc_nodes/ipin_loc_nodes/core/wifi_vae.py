@@ -45,9 +45,9 @@ class WifiTrainConfig:
     labels: str = 'constant'  # scan positions between landmarks: a key of LABEL_FNS
     val_fraction: float = 0.2  # of the logs, held out for early stopping and calibration
     latent_dim: int = 16
-    hidden: int = 128
+    hidden: int = 256
     beta_kl: float = 1e-3  # weight of the KL term (per latent dimension, per scan)
-    recon_weight: float = 1.0
+    recon_weight: float = 3.0
     sup_weight: float = 1.0
     floor_weight: float = 0.3
     lr: float = 2e-3
@@ -58,8 +58,9 @@ class WifiTrainConfig:
     min_epochs: int = 20
     patience: int = 40
     # Input augmentation (encoder input only) for other phones and missed APs.
-    rss_offset_db: float = 4.0  # std of a per-scan offset of every heard AP
-    rss_noise_db: float = 2.0  # std of per-AP noise
+    # Chosen on the held-out training logs (mean scan error 6.6 m vs 9.5 m without any).
+    rss_offset_db: float = 8.0  # std of a per-scan offset of every heard AP (phone gain)
+    rss_noise_db: float = 4.0  # std of per-AP noise
     ap_dropout: float = 0.1  # probability of dropping a heard AP
     n_latent_samples: int = 32
     min_known_aps: int = DEFAULT_MIN_KNOWN_APS
