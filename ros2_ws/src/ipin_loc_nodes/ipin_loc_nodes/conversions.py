@@ -21,6 +21,8 @@ from std_msgs.msg import Header
 from ipin_loc_msgs_py import MessageError, WifiScan
 from ipin_loc_msgs_py.local_frame import seconds_to_stamp, stamp_to_seconds
 
+from ipin_loc_nodes.core.transport import floor_of_z, floor_prob_to_z_var, z_var_to_floor_prob
+
 UNKNOWN_VAR = 1e6  # variance of a pose dimension the stage does not estimate (m^2 or rad^2)
 WINDOW_ENCODING = '32FC1'
 IX, IY, IZ, IYAW = 0, 7, 14, 35  # diagonal indices of the 6x6 covariance
@@ -157,13 +159,6 @@ def _pose_fields(msg: PoseWithCovarianceStamped):
     return t, p.x, p.y, p.z, np.array([[cov[IX], cov[IXY]], [cov[IYX], cov[IY]]]), cov
 
 
-def floor_of_z(z: float, floors) -> int:
-    """Inverse of `floors.z_of` (a core.floor.FloorConfig): the floor whose z is nearest."""
-    f0 = int(round(z / floors.floor_height_m))
-    candidates = set(range(f0 - 2, f0 + 3)) | set(floors.floor_z)
-    return min(sorted(candidates), key=lambda f: abs(floors.z_of(f) - z))
-
-
 def odom_to_msg(pose, frame_id: str) -> PoseWithCovarianceStamped:
     """OdomPose -> PoseWithCovarianceStamped in `odom` (z and yaw variance unknown)."""
     return _pose_msg(pose.t, frame_id, pose.x, pose.y, 0.0, pose.cov, UNKNOWN_VAR, yaw=pose.yaw)
@@ -181,20 +176,20 @@ def odom_from_msg(msg: PoseWithCovarianceStamped):
 def floor_probability(fix) -> float:
     """P(the fix's floor): WifiFix.floor_prob is a dict floor -> probability (or a number)."""
     p = getattr(fix, 'floor_prob', 1.0)
-    return float(p.get(fix.floor, 0.0)) if isinstance(p, dict) else float(p)
+    return float(p.get(int(fix.floor), 1.0)) if isinstance(p, dict) else float(p)
 
 
 def wifi_fix_to_msg(fix, frame_id: str, floors) -> PoseWithCovarianceStamped:
     """WifiFix -> pose in `map`, z = floors.z_of(floor); invalid -> covariance[0] = -1.
 
-    The floor probability p rides in the z variance, var_z = (1 - p) * floor_height^2: a sure
-    floor is a sure z, and the fusion reads p back (to ~1e-16; it is only compared with a
-    threshold).
+    The floor probability p rides in the z variance (core.transport: var_z = (1 - p) *
+    floor_height^2; a sure floor is a sure z); the batch path makes the same round trip.
     """
     valid = bool(fix.valid)
     x, y = (fix.x, fix.y) if valid else (0.0, 0.0)
     floor = int(fix.floor) if valid else 0
-    z_var = (1.0 - floor_probability(fix)) * floors.floor_height_m**2 if valid else UNKNOWN_VAR
+    z_var = (floor_prob_to_z_var(floor_probability(fix), floors.floor_height_m) if valid
+             else UNKNOWN_VAR)
     cov2 = np.asarray(fix.cov, dtype=float) if valid else np.zeros((2, 2))
     msg = _pose_msg(fix.t, frame_id, x, y, floors.z_of(floor), cov2, z_var)
     if not valid:
@@ -215,18 +210,18 @@ def wifi_fix_from_msg(msg: PoseWithCovarianceStamped, floors):
                          valid=False, floor_prob=0.0)
     _finite('wifi pose', x, y, z, cov[IZ], *cov2.ravel())
     return WifiEvent(t=t, x=x, y=y, cov=cov2, floor=floor_of_z(z, floors), valid=True,
-                     floor_prob=1.0 - cov[IZ] / floors.floor_height_m**2)
+                     floor_prob=z_var_to_floor_prob(cov[IZ], floors.floor_height_m))
 
 
-def map_pose_to_msg(t: float, x: float, y: float, floor: int, cov2, frame_id: str,
-                    floors) -> PoseWithCovarianceStamped:
-    """A fused or projected pose -> pose in `map`, z = floors.z_of(floor) (the z of the floor,
-    as EST.csv has it; the floor is read back from it exactly)."""
-    return _pose_msg(t, frame_id, x, y, floors.z_of(int(floor)), cov2, UNKNOWN_VAR)
+def map_pose_to_msg(t: float, x: float, y: float, z: float, cov2,
+                    frame_id: str) -> PoseWithCovarianceStamped:
+    """A fused or projected pose -> pose in `map`; z = FusedPose.z (the z of its floor, as
+    EST.csv has it), from which the floor is read back exactly (core.transport.floor_of_z)."""
+    return _pose_msg(t, frame_id, x, y, z, cov2, UNKNOWN_VAR)
 
 
-def fused_to_msg(pose, frame_id: str, floors) -> PoseWithCovarianceStamped:
-    return map_pose_to_msg(pose.t, pose.x, pose.y, pose.floor, pose.cov, frame_id, floors)
+def fused_to_msg(pose, frame_id: str) -> PoseWithCovarianceStamped:
+    return map_pose_to_msg(pose.t, pose.x, pose.y, pose.z, pose.cov, frame_id)
 
 
 def map_pose_from_msg(msg: PoseWithCovarianceStamped, floors):

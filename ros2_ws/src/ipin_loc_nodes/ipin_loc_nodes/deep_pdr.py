@@ -16,7 +16,7 @@ from std_msgs.msg import Float32
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
-from ipin_loc_nodes.core import deep_pdr as core_pdr
+from ipin_loc_nodes.core import pipeline
 from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, load_model_bundle, relative,
                                         run_node)
 
@@ -28,10 +28,9 @@ class DeepPdr(Node):
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.ODOM_FRAME, 'Frame of /pdr/pose.')
-        self.predictor = bundle.pdr_predictor()
-        self.integrator = (bundle.pdr_integrator() if hasattr(bundle, 'pdr_integrator')
-                           else core_pdr.PdrIntegrator())
-        cfg = bundle.window_config
+        self.predict = pipeline.pdr_factory(bundle, 'deep')()
+        self.integrator = pipeline.integrator_factory(bundle)()
+        cfg = pipeline.window_config_of(bundle)
         self.window_shape = (16, cfg.n_samples)
         self.last_t = float('-inf')
 
@@ -55,7 +54,7 @@ class DeepPdr(Node):
                                   f'{self.last_t:.3f}')
         self.last_t = window.t_end
         try:
-            step = self.predictor.predict(window.data)
+            step = self.predict(window)
         except ValueError as exc:  # e.g. a window without orientation (log without AHRS)
             return self.diag.drop('window_rejected', str(exc))
         pose = self.integrator.step(window.t_end, step)

@@ -14,7 +14,7 @@ from sensor_msgs.msg import Image, Imu, MagneticField
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
-from ipin_loc_nodes.core import imu_windows
+from ipin_loc_nodes.core import imu_windows, pipeline
 from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, declare_config,
                                         load_model_bundle, relative, run_node)
 
@@ -25,7 +25,7 @@ class ImuWindower(Node):
         bundle = load_model_bundle(self, required=False)
         self.config = declare_config(
             self, imu_windows.WindowConfig,
-            defaults=bundle.window_config if bundle is not None else None,
+            defaults=pipeline.window_config_of(bundle) if bundle is not None else None,
             descriptions={
                 'rate_hz': 'Resampling rate of a window (Hz); must match the model.',
                 'window_s': 'Window length (s); window_s * rate_hz samples per window.',

@@ -5,8 +5,10 @@ events to core.kalman_fusion.KalmanFusion in header-stamp order, ties in EVENT_O
 output is the one the batch path computes, whatever the replay rate. The raw /wifi scans only
 announce which fixes are pending; its subscription is created first, so that a scan is seen
 before the poses stamped after it. Nothing is published before an /initialpose. A stamp on
-/end_of_log is the last event (after everything at or before it): the filter is flushed there,
-exactly as the batch path does at the end of the log.
+/end_of_log is the last event (after everything at or before it): once it is released every
+output is out, and /diagnostics says so at once ('end of log' and the published count), which is
+how `ipin-loc run` knows it has every row. Like the batch path, the filter is not flushed: the
+last row is the last grid time the PDR reached.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from std_msgs.msg import Header, String
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
-from ipin_loc_nodes.core import kalman_fusion
+from ipin_loc_nodes.core import kalman_fusion, pipeline
 from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, declare_config,
                                         load_model_bundle, relative, run_node)
 from ipin_loc_nodes.reorder_buffer import ReorderBuffer
@@ -33,7 +35,8 @@ class KalmanFusion(Node):
     def __init__(self) -> None:
         super().__init__('kalman_fusion')
         bundle = load_model_bundle(self)
-        self.config = declare_config(self, type(bundle.fusion_config), bundle.fusion_config)
+        model_config = pipeline.fusion_config_of(bundle)
+        self.config = declare_config(self, kalman_fusion.FusionConfig, model_config)
         lag_s = declare(self, 'lag', 2.0, 'Wall seconds to wait for a slower input (PDR, '
                         'pressure, a pending WiFi fix) before going on without it.')
         stale_after = declare(self, 'stale_after_s', 5.0,
@@ -43,6 +46,7 @@ class KalmanFusion(Node):
         self.floors = self.config.floor
         self.filter = None
         self.t0 = None
+        self.ended_at = None
         self.buffer = ReorderBuffer((*kalman_fusion.EVENT_ORDER, END), gating=(ODOM, PRESSURE),
                                     wifi_kind=WIFI, lag_s=lag_s)
 
@@ -52,6 +56,7 @@ class KalmanFusion(Node):
         self.diag.extra['pending wifi fixes'] = lambda: self.buffer.pending_scans
         self.diag.extra['went on without'] = lambda: dict(self.buffer.waived)
         self.diag.extra['initialised'] = lambda: self.filter is not None
+        self.diag.extra['end of log'] = lambda: '' if self.ended_at is None else self.ended_at
         self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
                                          qos.STREAM)
         self.diag.watch_publisher(topics.FUSED_POSE, self.pub)
@@ -101,7 +106,7 @@ class KalmanFusion(Node):
         self._enqueue(PRESSURE, topics.PRESSURE, msg, conversions.pressure_event_from_msg)
 
     def on_end(self, msg: Header) -> None:
-        t_end = conversions.stamp_of(msg)
+        t_end = conversions.stamp_to_seconds(msg.stamp.sec, msg.stamp.nanosec)
         self.get_logger().info(f'end of log at t={t_end:.3f}')
         self.buffer.push(END, t_end, t_end)
         self.release()
@@ -123,14 +128,15 @@ class KalmanFusion(Node):
         for kind, event in self.buffer.pop_ready():
             try:
                 if kind == END:
-                    poses = self.filter.flush(event)
-                else:
-                    poses = kalman_fusion.fuse_events(self.filter, [event])
+                    self.ended_at = event
+                    self.diag.publish()
+                    continue
+                poses = kalman_fusion.fuse_events(self.filter, [event])
             except ValueError as exc:  # the filter refuses it (e.g. a singular covariance)
                 self.diag.drop(f'{kind}_rejected', str(exc))
                 continue
             for pose in poses:
-                self.pub.publish(conversions.fused_to_msg(pose, self.frame_id, self.floors))
+                self.pub.publish(conversions.fused_to_msg(pose, self.frame_id))
             self.diag.sent(topics.FUSED_POSE, len(poses))
 
 

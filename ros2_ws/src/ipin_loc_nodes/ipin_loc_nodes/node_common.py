@@ -101,9 +101,13 @@ def _coerce(value, hint, default):
 
 
 def declare(node: Node, name: str, default, description: str):
-    """Declare one plain parameter with a description and return its value."""
-    node.declare_parameter(name, default, ParameterDescriptor(description=description))
-    return node.get_parameter(name).value
+    """Declare one plain parameter with a description; its value, of the default's type."""
+    node.declare_parameter(name, default,
+                           ParameterDescriptor(description=description, dynamic_typing=True))
+    try:
+        return _coerce(node.get_parameter(name).value, type(default), default)
+    except (TypeError, ValueError) as exc:
+        raise StartupError(f'parameter {name!r}: {exc}') from None
 
 
 def load_model_bundle(node: Node, required: bool = True):

@@ -12,6 +12,7 @@ from rclpy.node import Node
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core import pipeline
 from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, load_model_bundle, relative,
                                         run_node)
 
@@ -23,8 +24,8 @@ class Projection(Node):
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /projected_pose.')
-        self.floors = bundle.fusion_config.floor
-        self.projector = bundle.projector()
+        self.floors = pipeline.fusion_config_of(bundle).floor
+        self.projector = pipeline.projector_factory(bundle)()
 
         self.diag = NodeDiagnostics(self, (topics.FUSED_POSE,), stale_after)
         self.pub = self.create_publisher(PoseWithCovarianceStamped,
@@ -35,14 +36,13 @@ class Projection(Node):
 
     def on_fused(self, msg: PoseWithCovarianceStamped) -> None:
         try:
-            t, x, y, _, floor, cov = conversions.map_pose_from_msg(msg, self.floors)
+            t, x, y, z, floor, cov = conversions.map_pose_from_msg(msg, self.floors)
         except MessageError as exc:
             self.diag.got(topics.FUSED_POSE)
             return self.diag.drop('pose_malformed', str(exc))
         self.diag.got(topics.FUSED_POSE, t)
         px, py = self.projector.project(t, x, y, floor)
-        self.pub.publish(conversions.map_pose_to_msg(t, px, py, floor, cov, self.frame_id,
-                                                     self.floors))
+        self.pub.publish(conversions.map_pose_to_msg(t, px, py, z, cov, self.frame_id))
         self.diag.sent(topics.PROJECTED_POSE)
 
 

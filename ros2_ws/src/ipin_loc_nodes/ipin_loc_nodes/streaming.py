@@ -2,9 +2,10 @@
 
 The runner process holds one ROS node: it plays the MCAP (player.play, lossless), listens to
 /initialpose (for t0), /projected_pose (the rows) and /diagnostics (start-up readiness), records
-pose topics on request, and publishes /end_of_log after the player is done. The number of rows
-is known in advance (the fusion's 0.5 s grid from t0 to the end of the log), so it stops as soon
-as the last one is in; a dead node, a stalled graph or the overall timeout end it with RunError.
+pose topics on request, and publishes /end_of_log after the player is done. Once the fusion has
+applied /end_of_log it reports on /diagnostics how many rows it sent, so the runner stops as soon
+as the last one is in (about `lag` seconds after the player); a dead node, a stalled graph or
+the overall timeout end it with RunError.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ class StreamResult:
 
 
 def expected_rows(t0: float, t_end: float, period_s: float) -> int:
-    """Rows of the fusion's output grid quantize(t0 + k * period) <= t_end (flush included)."""
+    """Points of the fusion's output grid quantize(t0 + k * period) <= t_end (a sanity bound:
+    the last rows are those the PDR reached, a window or so before the log's end)."""
     if t_end < t0:
         return 0
     k = int((t_end - t0) / period_s) + 2
@@ -123,8 +125,11 @@ def run_streaming(args, bundle) -> StreamResult:
     from ipin_loc_nodes.node_common import diagnostic_values
     from ipin_loc_nodes.player import PlayError, PlayOptions, play
 
-    floors = bundle.fusion_config.floor
-    period = bundle.fusion_config.output_period_s
+    from ipin_loc_nodes.core.pipeline import fusion_config_of
+
+    fusion_config = fusion_config_of(bundle)
+    floors = fusion_config.floor
+    period = fusion_config.output_period_s
     domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 101)
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -220,20 +225,30 @@ def run_streaming(args, bundle) -> StreamResult:
 
         if not t0:
             raise RunError(f'no {topics.INITIAL_POSE} received: the log needs a first landmark')
-        n_rows = expected_rows(t0[0], t_end, period)
+        # The fusion says when /end_of_log was applied, and how many rows it sent in all.
+        fusion_status: dict[str, str] = {}
         last_count, last_change = -1, time.monotonic()
-        while len(rows) < n_rows:
-            check(f'with {len(rows)} of {n_rows} rows')
+        while True:
+            fusion_status = status.get('ipin_loc/kalman_fusion', {})
+            n_rows = (int(fusion_status.get(f'published {topics.FUSED_POSE}', 0))
+                      if fusion_status.get('end of log') else None)
+            if n_rows is not None and len(rows) >= n_rows:
+                break
+            check(f'with {len(rows)} rows')
             if len(rows) != last_count:
                 last_count, last_change = len(rows), time.monotonic()
             elif time.monotonic() - last_change > args.lag + STALL_S:
-                raise RunError(f'graph stalled: {len(rows)} of {n_rows} rows after '
-                               f'{args.lag + STALL_S:g} s without a new one')
+                raise RunError(f'graph stalled: {len(rows)} rows, no new one for '
+                               f'{args.lag + STALL_S:g} s (fusion: end of log '
+                               f'{"applied" if n_rows is not None else "not applied"})')
             time.sleep(0.02)
         wall = time.monotonic() - play0
         time.sleep(0.2)  # a surplus row would be a bug: give it a moment to show
         if len(rows) != n_rows:
-            raise RunError(f'{len(rows)} rows, expected {n_rows}')
+            raise RunError(f'{len(rows)} rows, the fusion published {n_rows}')
+        grid = expected_rows(t0[0], t_end, period)
+        if not grid - 2 <= n_rows <= grid:
+            raise RunError(f'{n_rows} rows, but the 0.5 s grid from t0 to the log end has {grid}')
     finally:
         stop.set()
         if recorder is not None:

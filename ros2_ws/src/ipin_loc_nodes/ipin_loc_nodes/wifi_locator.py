@@ -2,8 +2,8 @@
 
 Every decoded scan gets a pose, stamped with the scan's stamp: an invalid fix (too few known
 access points) carries covariance[0] = -1, so kalman_fusion knows the scan was handled and
-need not wait for it. z is the floor times the floor height; the z variance carries the floor
-probability (see conversions.wifi_fix_to_msg). Malformed scans are dropped and counted.
+need not wait for it. z is the z of the floor; the z variance carries the floor probability
+(see conversions.wifi_fix_to_msg). Malformed scans are dropped and counted.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from std_msgs.msg import String
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core import pipeline
 from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, load_model_bundle, relative,
                                         run_node)
 
@@ -26,8 +27,8 @@ class WifiLocator(Node):
         stale_after = declare(self, 'stale_after_s', 30.0,
                               'Wall seconds without a scan after which /wifi is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /wifi/pose.')
-        self.floors = bundle.fusion_config.floor
-        self.locator = bundle.wifi_locator()
+        self.floors = pipeline.fusion_config_of(bundle).floor
+        self.locate = pipeline.wifi_factory(bundle, 'vae')()
         self.invalid = 0
 
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)
@@ -44,7 +45,7 @@ class WifiLocator(Node):
             self.diag.got(topics.WIFI)
             return self.diag.drop('scan_malformed', str(exc))
         self.diag.got(topics.WIFI, scan.stamp)
-        fix = self.locator.locate(scan)
+        fix = self.locate(scan)
         self.invalid += not fix.valid
         self.pub.publish(conversions.wifi_fix_to_msg(fix, self.frame_id, self.floors))
         self.diag.sent(topics.WIFI_POSE)

@@ -79,17 +79,25 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_batch(args: argparse.Namespace, bundle) -> int:
     from ipin_loc_nodes.core.estimates import write_est_csv
-    from ipin_loc_nodes.core.getsensordata import LogfileError
-    from ipin_loc_nodes.core.pipeline import run_batch
+    from ipin_loc_nodes.core.getsensordata import LogfileError, parse_logfile
+    from ipin_loc_nodes.core.pipeline import Localizer, run_batch
 
     if args.log.suffix == '.mcap':
         print('ipin-loc run: --batch needs the GetSensorData .txt log', file=sys.stderr)
         return 2
     try:
-        result = run_batch(bundle, args.log)
-    except LogfileError as exc:
+        result = run_batch(Localizer.from_bundle(bundle), parse_logfile(args.log))
+    except (LogfileError, ValueError) as exc:
         print(f'ipin-loc run: {exc}', file=sys.stderr)
         return 1
     write_est_csv(args.out, result.estimates)
+    if args.stages:
+        from ipin_loc_nodes.core.estimates import Estimates
+
+        write_est_csv(_fused_path(args.out), Estimates.from_poses(result.fused, bundle.frame))
     print(f'ipin-loc run --batch: {len(result.estimates)} rows -> {args.out}')
     return 0
+
+
+def _fused_path(out: Path) -> Path:
+    return out.with_name(out.stem + '.fused.csv')

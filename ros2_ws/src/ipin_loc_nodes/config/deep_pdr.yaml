@@ -1,0 +1,8 @@
+# deep_pdr: /imu/windows -> /pdr/pose (PoseWithCovarianceStamped, odom) and /pdr/activity
+# (std_msgs/Float32 walking probability). Load with --ros-args --params-file config/deep_pdr.yaml
+deep_pdr:
+  ros__parameters:
+    model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
+    frame_id: odom        # frame of /pdr/pose (starts at 0, 0; covariance grows with distance)
+    stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale
+    use_sim_time: false

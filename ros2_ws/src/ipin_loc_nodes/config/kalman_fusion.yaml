@@ -1,0 +1,24 @@
+# kalman_fusion: /pdr/pose + /wifi/pose + /pressure (+ /wifi announcements, /initialpose,
+# /end_of_log) -> /fused_pose (map) every output_period_s of log time.
+# Filter defaults come from the model (fusion config stored at training); set a key here to
+# override it (the result then differs from `ipin-loc run --batch`, which uses the model's).
+# Load with --ros-args --params-file config/kalman_fusion.yaml
+kalman_fusion:
+  ros__parameters:
+    model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
+    lag: 2.0              # wall seconds to wait for a slower input (PDR, pressure, a pending
+                          # WiFi fix) before going on without it; events older than what was
+                          # applied are dropped and counted as 'late'
+    frame_id: map         # frame of /fused_pose
+    stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale
+    use_sim_time: false
+    # Overrides of the model's fusion config (uncomment to change; units in the names):
+    # output_period_s: 0.5        # spacing of the output grid from the initial pose (s)
+    # initial_sigma_m: 0.5        # std of the initial pose (m)
+    # process_noise_per_m: 0.05   # variance added per metre walked, per axis (m^2/m)
+    # process_noise_per_s: 0.005  # variance added per second, per axis (m^2/s)
+    # use_odom_covariance: true   # also add the growth of the PDR covariance
+    # wifi_cov_scale: 1.0         # R = wifi_cov_scale * WiFi covariance
+    # wifi_min_sigma_m: 1.0       # floor on R's standard deviations (m)
+    # gate_probability: 0.999     # Mahalanobis gate on WiFi fixes (chi-square, 2 dof)
+    # max_consecutive_gated: 3    # after this many rejections in a row, the next fix is applied

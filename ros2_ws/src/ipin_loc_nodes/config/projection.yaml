@@ -1,0 +1,8 @@
+# projection: /fused_pose -> /projected_pose (map), pulled onto the paths walked in training.
+# Load with --ros-args --params-file config/projection.yaml
+projection:
+  ros__parameters:
+    model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
+    frame_id: map         # frame of /projected_pose
+    stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale
+    use_sim_time: false

@@ -1,0 +1,9 @@
+# wifi_locator: /wifi (WifiScan JSON in std_msgs/String) -> /wifi/pose (map). Every decoded
+# scan gets a pose; an invalid fix (too few known access points) has covariance[0] = -1.
+# Load with --ros-args --params-file config/wifi_locator.yaml
+wifi_locator:
+  ros__parameters:
+    model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
+    frame_id: map         # frame of /wifi/pose; z = the z of the floor
+    stale_after_s: 30.0   # scans come every few seconds: stale after this many wall seconds
+    use_sim_time: false
