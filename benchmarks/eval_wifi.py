@@ -88,8 +88,8 @@ def format_row(name: str, train_s: float, r: dict) -> str:
             f'{100 * r["cov1"]:4.1f} {100 * r["cov2"]:4.1f} | {100 * r["valid"]:5.1f}')
 
 
-HEADER = (f'{"method":<22} {"train":>6} | {"landmark error (m)":<23} | {"scan-time error (m)":<23} | '
-          f'{"2-D only":<11} | {"floor":<5} | {"1s/2s %":<9} | valid\n'
+HEADER = (f'{"method":<22} {"train":>6} | {"landmark error (m)":<23} | '
+          f'{"scan-time error (m)":<23} | {"2-D only":<11} | {"floor":<5} | {"1s/2s %":<9} | valid\n'
           f'{"":<22} {"s":>6} | {"mean   med   p75   p90":<23} | {"mean   med   p75   p90":<23} | '
           f'{"med   p75":<11} | {"acc %":<5} | {"cover":<9} | %')
 

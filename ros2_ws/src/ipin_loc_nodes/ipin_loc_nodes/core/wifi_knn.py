@@ -12,14 +12,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 from ipin_loc_msgs_py.local_frame import LocalFrame
 from ipin_loc_msgs_py.wifi_scan import WifiScan
 
 from ipin_loc_nodes.core.getsensordata import SensorLog
 from ipin_loc_nodes.core.wifi_features import (
-    DEFAULT_MIN_KNOWN_APS, ApVocabulary, CovCalibration, LabelFn, WifiFix,
-    LABEL_FNS, calibrate_covariance, scan_table)
+    DEFAULT_MIN_KNOWN_APS, LABEL_FNS, ApVocabulary, CovCalibration, LabelFn, WifiFix,
+    calibrate_covariance, scan_table)
 
 DISTANCE_EPS_DB = 1e-3  # keeps the weight of an exact match finite
 
@@ -57,9 +58,7 @@ class KnnLocator:
     def predict_dbm(self, queries_dbm: np.ndarray, exclude: np.ndarray | None = None) -> KnnResult:
         """Batch kNN. exclude (N, M) bool: fingerprints query n may not use (leave-one-out)."""
         q = np.asarray(queries_dbm, np.float64)
-        d = np.sqrt(np.maximum(
-            (q**2).sum(1)[:, None] + (self.fingerprints**2).sum(1)[None] - 2 * q @ self.fingerprints.T,
-            0.0))
+        d = cdist(q, self.fingerprints)
         if exclude is not None:
             d = np.where(exclude, np.inf, d)
         nn = np.argsort(d, axis=1, kind='stable')[:, :self.k]

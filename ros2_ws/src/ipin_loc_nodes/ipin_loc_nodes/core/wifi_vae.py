@@ -26,8 +26,8 @@ from ipin_loc_msgs_py.wifi_scan import WifiScan
 from ipin_loc_nodes.core.getsensordata import SensorLog
 from ipin_loc_nodes.core.metrics import FLOOR_PENALTY_M
 from ipin_loc_nodes.core.wifi_features import (
-    DEFAULT_MIN_KNOWN_APS, ApVocabulary, CovCalibration, LabelFn, ScanTable, WifiFix,
-    LABEL_FNS, calibrate_covariance, scan_table, split_logs)
+    DEFAULT_MIN_KNOWN_APS, LABEL_FNS, ApVocabulary, CovCalibration, LabelFn, ScanTable,
+    WifiFix, calibrate_covariance, coverage, scan_table, split_logs)
 
 __all__ = ['WifiFix', 'WifiLocator', 'WifiModel', 'WifiTrainConfig', 'WifiVae', 'load_wifi',
            'train_wifi_vae']
@@ -87,8 +87,9 @@ class WifiVae(nn.Module):
                                      nn.ELU(), nn.Linear(half, 2 * latent_dim))
         self.decoder = nn.Sequential(nn.Linear(latent_dim, half), nn.ELU(),
                                      nn.Linear(half, hidden), nn.ELU(), nn.Linear(hidden, n_aps))
-        self.regressor = nn.Sequential(nn.Linear(latent_dim, half), nn.ELU(), nn.Linear(half, half),
-                                       nn.ELU(), nn.Linear(half, 2 + n_floors))
+        self.regressor = nn.Sequential(nn.Linear(latent_dim, half), nn.ELU(),
+                                       nn.Linear(half, half), nn.ELU(),
+                                       nn.Linear(half, 2 + n_floors))
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mu, logvar = self.encoder(x).chunk(2, dim=-1)
@@ -297,6 +298,7 @@ def train_wifi_vae(logs: Sequence[SensorLog], frame: LocalFrame,
     net.eval()
     val_pred = _predict(net, x_val, eps_val, xy_mean, xy_scale)
     calibration = calibrate_covariance(val_pred.xy - val.xy, val_pred.raw_cov)
+    cov1, cov2 = coverage(val_pred.xy - val.xy, calibration.apply(val_pred.raw_cov))
     seconds = time.perf_counter() - t_start
     say(f'wifi_vae: best epoch {best[1]} (held-out error {best[0]:.2f} m), calibration '
         f'scale {calibration.scale:.3g} base {math.sqrt(calibration.base_var_m2):.2f} m, '
@@ -314,6 +316,9 @@ def train_wifi_vae(logs: Sequence[SensorLog], frame: LocalFrame,
         'n_latent_samples': cfg.n_latent_samples,
         'frame': frame.to_dict(),
         'config': asdict(cfg),
+        'validation': {'held_out_scan_error_m': best[0], 'best_epoch': best[1],
+                       'held_out_cov_1sigma': cov1, 'held_out_cov_2sigma': cov2,
+                       'n_held_out_scans': len(val), 'train_seconds': seconds},
         'training': {'best_epoch': best[1], 'best_val_error_m': best[0], 'seconds': seconds,
                      'n_scans': len(train), 'n_labelled': n_lab, 'n_val': len(val),
                      'val_logs': [logs[i].path for i in np.flatnonzero(val_logs)],
