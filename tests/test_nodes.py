@@ -295,3 +295,216 @@ def test_model_nodes_exit_with_the_missing_file_named(ros_env, tmp_path):
     proc = start_node('deep_pdr', ros_env, tmp_path / 'empty')
     out = stop_node(proc, wait_exit=True)
     assert proc.returncode == 2 and 'manifest.json' in out, out
+
+
+# ----------------------------------------------------------------------------- model nodes
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def _wait_matched(harness, pubs, out_topic: str, timeout: float = 90.0) -> None:
+    wait_for(lambda: all(p.get_subscription_count() for p in pubs)
+             and harness.node.count_publishers(out_topic), timeout, f'node publishing {out_topic}')
+    time.sleep(0.3)
+
+
+def test_deep_pdr_node_integrates_windows_like_the_core(ros_env, harness, sim_dir,
+                                                        tiny_bundle):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import Float32
+
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core import pipeline
+    from ipin_loc_nodes.core.getsensordata import parse_logfile
+    from ipin_loc_nodes.core.imu_windows import windows_from_streams
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+    from ipin_loc_nodes.core.sensor_streams import imu_stream, mag_stream
+
+    bundle = load_bundle(tiny_bundle)
+    log = parse_logfile(sim_dir / 'sim_test_01.txt')
+    windows = windows_from_streams(imu_stream(log), mag_stream(log),
+                                   pipeline.window_config_of(bundle))[60:100]
+    predict, integrator = pipeline.pdr_factory(bundle)(), pipeline.integrator_factory(bundle)()
+    expected = [integrator.step(w.t_end, predict(w)) for w in windows]
+
+    poses = harness.collect(PoseWithCovarianceStamped, topics.PDR_POSE)
+    activity = harness.collect(Float32, topics.PDR_ACTIVITY)
+    pub = harness.publisher(Image, topics.IMU_WINDOWS)
+    proc = start_node('deep_pdr', ros_env, tiny_bundle)
+    try:
+        _wait_matched(harness, [pub], topics.PDR_POSE)
+        for i, w in enumerate(windows):
+            pub.publish(conversions.window_to_msg(w, topics.PHONE_FRAME))
+            if i == 5:
+                bad = conversions.window_to_msg(w, topics.PHONE_FRAME)
+                bad.encoding = 'rgb8'
+                pub.publish(bad)
+        wait_for(lambda: len(poses) == len(expected) and len(activity) == len(expected), 30,
+                 'PDR poses')
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    for msg, pose in zip(poses, expected):
+        assert msg.header.frame_id == topics.ODOM_FRAME and _stamp(msg) == pose.t
+        p = msg.pose.pose.position
+        assert (p.x, p.y) == (pose.x, pose.y)  # cumulative, bit for bit the core's
+    cov = [m.pose.covariance[0] for m in poses]
+    assert all(b >= a for a, b in zip(cov, cov[1:])) and cov[-1] > cov[0]
+    assert all(0.0 <= a.data <= 1.0 for a in activity)
+    assert 'dropped (window_malformed' in out
+
+
+def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim_dir,
+                                                           tiny_bundle):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from std_msgs.msg import String
+
+    from ipin_loc_nodes.core.getsensordata import parse_logfile
+    from ipin_loc_nodes.core.landmarks import interpolate_constant_speed, landmarks_of
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+
+    log = parse_logfile(sim_dir / 'sim_test_01.txt')
+    scans = [s for s in log.wifi if log.posi[0, 0] <= s.stamp <= log.posi[-1, 0]]
+    harness.watch_diagnostics()
+    fixes = harness.collect(PoseWithCovarianceStamped, topics.WIFI_POSE)
+    pub = harness.publisher(String, topics.WIFI)
+    proc = start_node('wifi_locator', ros_env, tiny_bundle)
+    try:
+        _wait_matched(harness, [pub], topics.WIFI_POSE)
+        pub.publish(String(data='{"version": 1, "stamp": 1.0'))  # malformed: dropped
+        for scan in scans:
+            pub.publish(String(data=scan.to_json()))
+        empty = WifiScan(stamp=scans[-1].stamp + 1.0, access_points=(
+            AccessPoint('aa:bb:cc:dd:ee:ff', 'unknown', 2437, -50.0),))
+        pub.publish(String(data=empty.to_json()))
+        wait_for(lambda: len(fixes) == len(scans) + 1, 60, 'a pose for every scan')
+        wait_for(lambda: harness.diagnostics.get('ipin_loc/wifi_locator', {})
+                 .get('dropped scan_malformed') == '1', 10, 'malformed scan counted')
+        assert proc.poll() is None
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert fixes[-1].pose.covariance[0] == -1.0  # invalid: no known access point
+    valid = fixes[:-1]
+    assert [_stamp(m) for m in valid] == pytest.approx([s.stamp for s in scans], abs=1e-9)
+    truth, _ = interpolate_constant_speed(landmarks_of(log, load_bundle(tiny_bundle).frame),
+                                          np.array([_stamp(m) for m in valid]))
+    xy = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in valid
+                   if m.pose.covariance[0] != -1.0])
+    ok = np.array([m.pose.covariance[0] != -1.0 for m in valid])
+    assert ok.mean() > 0.8
+    assert float(np.median(np.hypot(*(xy - truth[ok]).T))) < 15.0
+
+
+def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tiny_bundle):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from sensor_msgs.msg import FluidPressure
+    from std_msgs.msg import Header, String
+
+    from ipin_loc_msgs_py import qos
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core import kalman_fusion, pipeline
+    from ipin_loc_nodes.core.deep_pdr import OdomPose
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+    from ipin_loc_nodes.core.wifi_features import WifiFix
+
+    bundle = load_bundle(tiny_bundle)
+    cfg = pipeline.fusion_config_of(bundle)
+    t0, speed, drift = 10.0, 1.0, 1.3  # walks east at 1 m/s; the PDR says 1.3 m/s
+    truth = lambda t: speed * max(0.0, t - t0)  # noqa: E731
+    events = []  # (t, kind, message, core event)
+    for k in range(1, 501):
+        t = k * 0.1
+        msg = FluidPressure(header=conversions.header(t, 'phone'), fluid_pressure=101325.0)
+        events.append((t, 0, topics.PRESSURE, msg))
+        if k % 5 == 0:
+            x = drift * truth(t)
+            pose = OdomPose(t=t, x=x, y=0.0, yaw=0.0, cov=np.eye(2) * (0.01 + 0.05 * x))
+            events.append((t, 2, topics.PDR_POSE, conversions.odom_to_msg(pose, 'odom')))
+        if k % 20 == 0:
+            scan = WifiScan(stamp=t, access_points=(AccessPoint('a', 'b', 2437, -60.0),))
+            fix = WifiFix(t=t, x=truth(t), y=0.0, floor=0, cov=np.eye(2) * 4.0, valid=True,
+                          floor_prob={0: 1.0})
+            events.append((t - 1e-6, 1, topics.WIFI, String(data=scan.to_json())))
+            events.append((t, 1, topics.WIFI_POSE,
+                           conversions.wifi_fix_to_msg(fix, 'map', cfg.floor)))
+    core_events = []
+    for _, _, topic, msg in events:
+        if topic == topics.PRESSURE:
+            core_events.append(conversions.pressure_event_from_msg(msg))
+        elif topic == topics.PDR_POSE:
+            core_events.append(conversions.odom_from_msg(msg))
+        elif topic == topics.WIFI_POSE:
+            core_events.append(conversions.wifi_fix_from_msg(msg, cfg.floor))
+    expected = kalman_fusion.fuse_events(kalman_fusion.KalmanFusion(cfg, t0, 0.0, 0.0, 0),
+                                         core_events)
+
+    fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
+    pubs = {topic: harness.publisher(msg_type, topic) for topic, msg_type in (
+        (topics.PRESSURE, FluidPressure), (topics.PDR_POSE, PoseWithCovarianceStamped),
+        (topics.WIFI, String), (topics.WIFI_POSE, PoseWithCovarianceStamped))}
+    init_pub = harness.publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE, qos.LATCHED)
+    end_pub = harness.publisher(Header, topics.END_OF_LOG, qos.LATCHED)
+    proc = start_node('kalman_fusion', ros_env, tiny_bundle, lag=1.0)
+    try:
+        _wait_matched(harness, [*pubs.values(), init_pub, end_pub], topics.FUSED_POSE)
+        init = PoseWithCovarianceStamped(header=conversions.header(t0, 'map'))
+        init_pub.publish(init)
+        for _, _, topic, msg in sorted(events, key=lambda e: e[:2]):
+            pubs[topic].publish(msg)
+        end_pub.publish(conversions.header(50.0, 'map'))
+        wait_for(lambda: len(fused) == len(expected), 30, 'fused poses')
+        time.sleep(0.5)
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert len(fused) == len(expected) == 81  # 10 s .. 50 s every 0.5 s
+    for msg, pose in zip(fused, expected):
+        assert _stamp(msg) == pose.t
+        assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == (pose.x, pose.y)
+    end_x = fused[-1].pose.pose.position.x
+    assert abs(end_x - truth(50.0)) < 0.25 * abs(drift * truth(50.0) - truth(50.0))
+
+
+def test_projection_node_lands_on_a_training_path(ros_env, harness, tiny_bundle):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core import pipeline
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+
+    bundle = load_bundle(tiny_bundle)
+    cfg = pipeline.fusion_config_of(bundle)
+    paths = {int(k.split('_')[-1]): v.numpy() for k, v in bundle.component('paths').state.items()}
+    floor = sorted(paths)[0]
+    rng = np.random.default_rng(2)
+    on_path = paths[floor][rng.choice(len(paths[floor]), 10, replace=False)]
+    queries = on_path + rng.normal(scale=1.5, size=on_path.shape)
+    projector = pipeline.projector_factory(bundle)()
+
+    out_msgs = harness.collect(PoseWithCovarianceStamped, topics.PROJECTED_POSE)
+    pub = harness.publisher(PoseWithCovarianceStamped, topics.FUSED_POSE)
+    proc = start_node('projection', ros_env, tiny_bundle)
+    try:
+        _wait_matched(harness, [pub], topics.PROJECTED_POSE)
+        for i, (x, y) in enumerate(queries):
+            pub.publish(conversions.map_pose_to_msg(100.0 + i, x, y, cfg.floor.z_of(floor),
+                                                    np.eye(2), 'map'))
+        wait_for(lambda: len(out_msgs) == len(queries), 30, 'projected poses')
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    def off_path(x: float, y: float) -> float:
+        return float(np.min(np.hypot(*(paths[floor] - [x, y]).T)))
+
+    after = []
+    for i, msg in enumerate(out_msgs):
+        p = msg.pose.pose.position
+        assert (p.x, p.y) == projector.project(100.0 + i, *queries[i], floor)
+        assert p.z == cfg.floor.z_of(floor)
+        after.append(off_path(p.x, p.y))
+    before = [off_path(*q) for q in queries]
+    assert max(after) < 1.0 and np.mean(after) < 0.5 * np.mean(before)
