@@ -57,8 +57,9 @@ class StreamResult:
 
     def summary(self) -> str:
         text = (f'ipin-loc run: {self.rows} rows -> {self.out}; {self.log_s:.1f} s of log in '
-                f'{self.wall_s:.2f} s (real-time factor {self.real_time_factor:.1f}, graph '
-                f'start-up {self.start_wall_s:.1f} s, ROS_DOMAIN_ID {self.domain_id})')
+                f'{self.wall_s:.2f} s (real-time factor {self.real_time_factor:.1f}; player '
+                f'{self.play_wall_s:.2f} s, graph start-up {self.start_wall_s:.1f} s, '
+                f'ROS_DOMAIN_ID {self.domain_id})')
         if self.recorded:
             text += f'; recorded {sum(self.recorded.values())} poses'
         return text
@@ -263,9 +264,10 @@ def run_streaming(args, bundle) -> StreamResult:
 
     write_est_csv(args.out, Estimates.from_poses(sorted(rows, key=lambda r: r.t), bundle.frame))
     if args.stages:
-        fused_out = args.out.with_name(args.out.stem + '.fused.csv')
-        write_est_csv(fused_out, Estimates.from_poses(sorted(fused, key=lambda r: r.t),
-                                                      bundle.frame))
+        from ipin_loc_nodes.commands.run import fused_path
+
+        write_est_csv(fused_path(args.out), Estimates.from_poses(sorted(fused, key=lambda r: r.t),
+                                                                 bundle.frame))
     return StreamResult(out=args.out, rows=len(rows), log_s=stats.log_duration_s, wall_s=wall,
                         play_wall_s=play_wall, start_wall_s=start_wall, domain_id=domain_id,
                         recorded=recorder.counts if recorder else {})

@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 HELP = 'localize a log through the node graph (or --batch) and write EST.csv'
-READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy machine
 DEFAULT_LAG_S = 3.0
 
 
@@ -60,21 +59,30 @@ def run(args: argparse.Namespace) -> int:
     except BundleError as exc:
         print(f'ipin-loc run: {exc}', file=sys.stderr)
         return 2
+    if args.plot and args.log.suffix == '.mcap':
+        print('ipin-loc run: --plot needs the .txt log (its landmarks)', file=sys.stderr)
+        return 2
     try:
         if args.batch:
-            return _run_batch(args, bundle)
-        from ipin_loc_nodes.streaming import RunError, run_streaming
+            status = _run_batch(args, bundle)
+        else:
+            from ipin_loc_nodes.streaming import RunError, run_streaming
 
-        try:
-            result = run_streaming(args, bundle)
-        except RunError as exc:
-            print(f'ipin-loc run: {exc}', file=sys.stderr)
-            return 1
+            try:
+                print(run_streaming(args, bundle).summary())
+            except RunError as exc:
+                print(f'ipin-loc run: {exc}', file=sys.stderr)
+                return 1
+            status = 0
     except KeyboardInterrupt:
         print('ipin-loc run: interrupted', file=sys.stderr)
         return 130
-    print(result.summary())
-    return 0
+    if status == 0 and args.plot:
+        from ipin_loc_nodes.commands import plot
+
+        status = plot.run(argparse.Namespace(log=args.log, est=args.out, model=None,
+                                             out=args.out.with_suffix('.png')))
+    return status
 
 
 def _run_batch(args: argparse.Namespace, bundle) -> int:
@@ -94,10 +102,11 @@ def _run_batch(args: argparse.Namespace, bundle) -> int:
     if args.stages:
         from ipin_loc_nodes.core.estimates import Estimates
 
-        write_est_csv(_fused_path(args.out), Estimates.from_poses(result.fused, bundle.frame))
+        write_est_csv(fused_path(args.out), Estimates.from_poses(result.fused, bundle.frame))
     print(f'ipin-loc run --batch: {len(result.estimates)} rows -> {args.out}')
     return 0
 
 
-def _fused_path(out: Path) -> Path:
+def fused_path(out: Path) -> Path:
+    """Where --stages writes the fused track (before projection)."""
     return out.with_name(out.stem + '.fused.csv')
