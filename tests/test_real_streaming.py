@@ -1,0 +1,45 @@
+"""On a real IPIN 2023 log: the ROS 2 graph's EST.csv equals `run --batch` at --max.
+
+Skipped without the shared data. The model is trained briefly on two real logs (a test may
+train only tiny models); the comparison is about the graph losing or reordering nothing on real
+sensor timing (gyro/accel jitter, 6-10 Hz barometer, WiFi every ~4 s), not about accuracy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.ros, pytest.mark.real_data]
+
+
+@pytest.fixture(scope='module')
+def real_bundle(tmp_path_factory):
+    from conftest import REAL_LOGS, real_logs_available
+
+    if not real_logs_available():
+        pytest.skip(f'real IPIN 2023 logs not found at {REAL_LOGS}')
+    from ipin_loc_nodes.core.training import TrainConfig, load_logs, train_bundle
+
+    logs = load_logs([REAL_LOGS / 'IPIN2023_T3_TrainingTrial27_repetition01.txt',
+                      REAL_LOGS / 'IPIN2023_T3_TrainingTrial27_repetition02.txt'],
+                     progress=lambda _m: None)
+    out = tmp_path_factory.mktemp('real_model') / 'bundle'
+    return train_bundle(logs, out, TrainConfig(pdr_epochs=2, wifi_max_epochs=40),
+                        progress=lambda _m: None)
+
+
+def test_real_log_streaming_equals_batch(real_bundle, real_logs_dir, ros_env, tmp_path):
+    from ipin_loc_nodes.cli import main
+    from ipin_loc_nodes.core.estimates import read_est_csv
+
+    log = real_logs_dir / 'IPIN2023_T3_TrainingTrial27_repetition03.txt'
+    batch, graph = tmp_path / 'batch.csv', tmp_path / 'graph.csv'
+    assert main(['run', '--model', str(real_bundle), '--log', str(log), '--out', str(batch),
+                 '--batch']) == 0
+    assert main(['run', '--model', str(real_bundle), '--log', str(log), '--out', str(graph),
+                 '--max', '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']]) == 0
+    a, b = read_est_csv(batch), read_est_csv(graph)
+    assert len(a) == len(b) > 150
+    assert np.array_equal(a.t, b.t) and np.array_equal(a.floor, b.floor)
+    assert float(np.max(np.hypot(a.x - b.x, a.y - b.y))) <= 1e-6
