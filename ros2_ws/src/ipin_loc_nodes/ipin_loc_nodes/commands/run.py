@@ -33,7 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--batch', action='store_true',
                         help='no ROS: run the same core objects in one process')
     parser.add_argument('--stages', action='store_true',
-                        help='also write the fused track before projection, EST.fused.csv')
+                        help='also write one CSV per stage next to EST.csv, same columns: '
+                        'EST.kf.csv (Kalman fusion, before projection; both paths) and, with '
+                        '--batch, EST.pdr.csv (dead reckoning from the initial pose), '
+                        'EST.wifi.csv (WiFi fixes) and EST.projected.csv')
     parser.add_argument('--plot', action='store_true', help='also write EST.png (needs POSI)')
     parser.add_argument('--params', type=Path, metavar='FILE', help='ROS parameter YAML')
     parser.add_argument('--domain-id', type=int, metavar='N',
@@ -100,13 +103,35 @@ def _run_batch(args: argparse.Namespace, bundle) -> int:
         return 1
     write_est_csv(args.out, result.estimates)
     if args.stages:
-        from ipin_loc_nodes.core.estimates import Estimates
-
-        write_est_csv(fused_path(args.out), Estimates.from_poses(result.fused, bundle.frame))
+        _write_stages(args.out, result, bundle.frame)
     print(f'ipin-loc run --batch: {len(result.estimates)} rows -> {args.out}')
     return 0
 
 
+def stage_path(out: Path, stage: str) -> Path:
+    """Where --stages writes one stage's track: EST.<stage>.csv."""
+    return out.with_name(f'{out.stem}.{stage}.csv')
+
+
 def fused_path(out: Path) -> Path:
     """Where --stages writes the fused track (before projection)."""
-    return out.with_name(out.stem + '.fused.csv')
+    return stage_path(out, 'kf')
+
+
+def _write_stages(out: Path, result, frame) -> None:
+    import numpy as np
+
+    from ipin_loc_nodes.core.estimates import Estimates, write_est_csv
+    from ipin_loc_nodes.core.evaluation import stage_tracks
+    from ipin_loc_nodes.core.pipeline import FinalPose
+
+    tracks, _ = stage_tracks(result)
+    z_of = {p.floor: p.z for p in result.fused}
+    for stage in ('pdr', 'wifi', 'kf', 'projected'):
+        tr = tracks.get(stage)
+        if tr is None or len(tr.t) == 0:
+            continue
+        t, keep = tr.t, np.concatenate([[True], np.diff(tr.t) > 0]) if len(tr.t) else []
+        poses = [FinalPose(float(a), float(xy[0]), float(xy[1]), float(z_of.get(int(f), 0.0)),
+                           int(f)) for a, xy, f in zip(t[keep], tr.xy[keep], tr.floor[keep])]
+        write_est_csv(stage_path(out, stage), Estimates.from_poses(poses, frame))
