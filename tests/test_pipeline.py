@@ -71,3 +71,20 @@ def test_missing_component_names_file(tiny_bundle, tmp_path):
     (broken / 'wifi.pt').unlink()
     with pytest.raises(BundleError, match=r'wifi\.pt: model file not found'):
         load_bundle(broken)
+
+
+def test_run_batch_stages_write_one_csv_per_stage(tiny_bundle, sim_dir, tmp_path):
+    from ipin_loc_nodes.cli import main
+    from ipin_loc_nodes.core.estimates import read_est_csv
+
+    log = next(sim_dir.glob('sim_test_*.txt'))
+    out = tmp_path / 'EST.csv'
+    assert main(['run', '--batch', '--stages', '--model', str(tiny_bundle), '--log', str(log),
+                 '--out', str(out)]) == 0
+    est = read_est_csv(out)
+    for stage in ('pdr', 'wifi', 'kf', 'projected'):
+        track = read_est_csv(tmp_path / f'EST.{stage}.csv')
+        assert len(track) > 5, stage
+    assert np.array_equal(read_est_csv(tmp_path / 'EST.projected.csv').x, est.x)
+    wifi = read_est_csv(tmp_path / 'EST.wifi.csv')
+    assert 2.0 < float(np.median(np.diff(wifi.t))) < 6.0  # a fix per scan, ~every 4 s
