@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from ipin_loc_nodes.core.metrics import ErrorStats
     from ipin_loc_nodes.core.sensor_streams import imu_stream, mag_stream
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # inference: one thread (training sets its own two)
     paths = sorted(args.data.glob('*.txt'))
     if not paths:
         print(f'eval_pdr: no logs in {args.data}', file=sys.stderr)

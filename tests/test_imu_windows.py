@@ -148,3 +148,19 @@ def test_recurrence_plot_properties():
     assert rp[0, 3, 7] == float(abs(z[3] - z[7]) <= 0.5)
     const = recurrence_plots(np.ones((16, 50)), eps=0.1)
     assert np.all(const == 1.0)  # a constant channel recurs everywhere
+
+
+@pytest.mark.real_data
+def test_real_log_windows(real_logs_dir):
+    from ipin_loc_nodes.core.getsensordata import parse_logfile
+    from ipin_loc_nodes.core.sensor_streams import imu_stream, mag_stream
+
+    log = parse_logfile(real_logs_dir / 'IPIN2023_T3_TrainingTrial23_repetition01.txt')
+    windower = ImuWindower()
+    windows = windows_from_streams(imu_stream(log), mag_stream(log), windower=windower)
+    assert windower.skipped_gaps == 0
+    assert len(windows) == pytest.approx((log.duration - 1.0) / 0.5, abs=2)
+    data = np.stack([w.data for w in windows])
+    assert np.all(np.isfinite(data))
+    assert np.median(data[:, 3]) == pytest.approx(9.8, abs=0.3)  # gravity
+    assert 20 < np.median(data[:, 11]) < 70  # the Earth's field in uT

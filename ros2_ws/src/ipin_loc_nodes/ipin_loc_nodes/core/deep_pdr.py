@@ -35,6 +35,8 @@ from ipin_loc_nodes.core.pseudo_labels import fit_heading_offset, window_labels
 from ipin_loc_nodes.core.sensor_streams import imu_stream, mag_stream
 
 META_VERSION = 1
+MIN_ACC_STD = 0.1  # m/s^2: below this a window is standing still, do not amplify noise
+FEATURES = 'heading_frame_normalised_v2'  # stored in meta: what pdr_features computes
 N_FEATURES = 13  # heading-frame acc xyz, |a|, gyro xyz, |g|; |m|; heading-relative quat xyzw
 
 
@@ -92,7 +94,11 @@ def pdr_features(data: np.ndarray, stride_n: int) -> tuple[np.ndarray, float]:
     """Window (16, n) -> heading-free network input (13, n) float32 and the phone heading h.
 
     Acceleration and rotation rate are expressed in the heading frame (forward = phone heading,
-    up = up), so the input does not depend on how the phone is held or where it points."""
+    up = up), so the input does not depend on how the phone is held or where it points. The
+    acceleration rows lose their window mean and are scaled by the window's std of |a|, and |m|
+    loses its mean: the two phones of the data differ in gravity scale, dynamics amplitude and
+    magnetometer calibration, and without this the network underestimated the distance by
+    15-30 % on the phone it saw less in training (validation split)."""
     h = window_heading(data, last_n=stride_n)
     qx, qy, qz, qw = np.asarray(data[QUAT], dtype=np.float64)
     s, c = math.sin(-h / 2.0), math.cos(-h / 2.0)  # q_rel = rot_z(-h) * q
@@ -100,7 +106,11 @@ def pdr_features(data: np.ndarray, stride_n: int) -> tuple[np.ndarray, float]:
     q_rel = np.where(q_rel[3:4] < 0, -q_rel, q_rel)
     acc = _quat_rotate(q_rel, np.asarray(data[ACC][:3], np.float64))
     gyro = _quat_rotate(q_rel, np.asarray(data[GYRO][:3], np.float64))
-    out = np.concatenate([acc, data[ACC][3:4], gyro, data[GYRO][3:4], data[MAG][3:4], q_rel])
+    acc = np.concatenate([acc, data[ACC][3:4]])
+    acc -= acc.mean(axis=1, keepdims=True)
+    acc /= max(float(acc[3].std()), MIN_ACC_STD)
+    mag = data[MAG][3:4] - data[MAG][3:4].mean()
+    out = np.concatenate([acc, gyro, data[GYRO][3:4], mag, q_rel])
     return out.astype(np.float32), h
 
 
@@ -126,6 +136,7 @@ class PdrTrainConfig:
     threads: int = 2
     gate_still: bool = True  # predictor: zero displacement when P(walking) < 0.5
     window: WindowConfig = WindowConfig()
+    sample_every_s: float | None = None  # training windows every ... s (None: every stride)
 
 
 @dataclass
@@ -149,9 +160,13 @@ class _LogData:
 
 
 def prepare_log(log: SensorLog, frame: LocalFrame, window: WindowConfig = WindowConfig(),
-                labels: str = 'steps') -> _LogData:
-    """Windows of a training log between its first and last landmark, with labels."""
-    windows = windows_from_streams(imu_stream(log), mag_stream(log), window)
+                labels: str = 'steps', sample_every_s: float | None = None) -> _LogData:
+    """Windows of a training log between its first and last landmark, with labels (the
+    displacement over the last window.stride_s). `sample_every_s` < stride: denser training
+    windows (overlapping labels), e.g. 0.25 s doubles the training set."""
+    grid = window if sample_every_s is None else WindowConfig(
+        window.rate_hz, window.window_s, sample_every_s, window.max_gap_s)
+    windows = windows_from_streams(imu_stream(log), mag_stream(log), grid)
     t_end = np.array([w.t_end for w in windows])
     lab = window_labels(log, frame, t_end, window.stride_s, labels)
     stride_n = int(round(window.stride_s * window.rate_hz))
@@ -175,10 +190,22 @@ def _model_input(x: torch.Tensor, kind: str, eps: float) -> torch.Tensor:
     return x
 
 
-def _split_logs(n_logs: int, fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    order = np.random.default_rng(seed).permutation(n_logs)
-    n_val = min(max(1, int(round(fraction * n_logs))), n_logs - 1) if n_logs > 1 else 0
-    return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+def _split_logs(phones: list[str], fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Held-out logs for early stopping, the same share of each phone's logs (seeded): which
+    logs of the rarer phone are held out otherwise swings the result more than anything."""
+    n_logs = len(phones)
+    if n_logs < 2:
+        return list(range(n_logs)), []
+    rng = np.random.default_rng(seed)
+    val: list[int] = []
+    for phone in sorted(set(phones)):
+        idx = [i for i, p in enumerate(phones) if p == phone]
+        val += rng.permutation(idx)[:int(round(fraction * len(idx)))].tolist()
+    if not val:
+        val = [int(rng.integers(n_logs))]
+    if len(val) == n_logs:
+        val = val[:-1]
+    return sorted(set(range(n_logs)) - set(val)), sorted(val)
 
 
 class _Deterministic:
@@ -208,7 +235,8 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
     """
     t_start = time.monotonic()
     data = prepared if prepared is not None else [
-        prepare_log(log, frame, config.window, config.labels) for log in logs]
+        prepare_log(log, frame, config.window, config.labels, config.sample_every_s)
+        for log in logs]
     data = [d for d in data if len(d.heading)]
     if not data:
         raise ValueError('train_pdr: no labelled window in the training logs')
@@ -222,7 +250,7 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
         phone_offsets[phone] = fit_heading_offset(
             np.concatenate([d.heading for d in ds]), np.concatenate([d.disp for d in ds]),
             np.concatenate([d.walking for d in ds]))
-    train_idx, val_idx = _split_logs(len(data), config.val_fraction, config.seed)
+    train_idx, val_idx = _split_logs([d.phone for d in data], config.val_fraction, config.seed)
 
     def stack(idx: list[int]):
         x = np.concatenate([data[i].features for i in idx])
@@ -299,6 +327,7 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
         'rp_eps': config.rp_eps,
         'gate_still': config.gate_still,
         'in_channels': N_FEATURES,
+        'features': FEATURES,
         'window': asdict(config.window),
         'feature_mean': [float(v) for v in mean],
         'feature_std': [float(v) for v in std],
@@ -324,6 +353,9 @@ def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
     missing = [k for k in _META_KEYS if k not in meta]
     if missing or meta.get('kind', 'deep_pdr') != 'deep_pdr':
         raise ValueError(f'not a deep PDR model (meta lacks {missing})')
+    if meta.get('features', FEATURES) != FEATURES:
+        raise ValueError(f'deep PDR model built for features {meta["features"]!r}, this code '
+                         f'computes {FEATURES!r}: retrain it')
     net = build_model(meta['arch'], meta['input'], int(meta['in_channels']),
                       WindowConfig(**meta['window']).n_samples)
     net.load_state_dict(state_dict)  # strict: raises on mismatched weights
