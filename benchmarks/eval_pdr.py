@@ -49,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='deep PDR variants arch/input/labels')
     parser.add_argument('--seeds', type=int, nargs='+', default=[0])
     parser.add_argument('--epochs', type=int, default=30)
+    parser.add_argument('--sample-every', type=float, default=None,
+                        help='training windows every S seconds (default: every stride)')
     parser.add_argument('--json', type=Path, help='write the results here')
     parser.add_argument('--quiet', action='store_true', help='no per-epoch lines')
     args = parser.parse_args(argv)
@@ -104,7 +106,9 @@ def main(argv: list[str] | None = None) -> int:
         arch, kind, labels = spec.split('/')
         if labels not in prepared:
             t0 = time.monotonic()
-            prepared[labels] = ([prepare_log(log, frame, labels=labels) for log in train],
+            prepared[labels] = ([prepare_log(log, frame, labels=labels,
+                                             sample_every_s=args.sample_every)
+                                 for log in train],
                                 time.monotonic() - t0)
         data, prep_s = prepared[labels]
         for seed in args.seeds:

@@ -50,7 +50,7 @@ def synthetic_logs(n_logs: int = 3, n: int = 60, seed: int = 0) -> list[_LogData
     return out
 
 
-TINY = PdrTrainConfig(epochs=6, patience=10, batch_size=32, seed=3, val_fraction=0.34)
+TINY = PdrTrainConfig(arch='cnn', epochs=6, patience=10, batch_size=32, seed=3, val_fraction=0.34)
 
 
 def quiet(_: str) -> None:

@@ -1,10 +1,11 @@
 """Deep PDR: training on pseudo labels, one-window-at-a-time prediction, odometry integration.
 
-Heading frame (chosen on the validation split, see benchmarks/eval_pdr.py): the network never
-sees the absolute heading. Its input is the window with the quaternion rows replaced by the
-orientation relative to the window's phone heading h (heading of the phone's +y axis over the
-stride, `imu_windows.window_heading`) and the magnetometer reduced to |m|; it predicts the
-stride's displacement in the heading frame (forward, left). The map displacement is that
+Heading frame: the network never sees the absolute heading. Its input (`pdr_features`) is the
+window with acceleration and rotation rate rotated into the frame of the window's phone heading
+h (heading of the phone's +y axis over the stride, `imu_windows.window_heading`), the
+orientation relative to h, and |m|; it predicts the stride's displacement in that frame
+(forward, left). A world-frame variant was not tried: with the absolute heading in the input a
+network can only learn the training routes. The map displacement is that
 vector rotated by h + offset, where the constant offset (fitted on the training logs by
 `pseudo_labels.fit_heading_offset`) absorbs how the phone is held and the magnetic declination.
 On these logs the offset differs by route (magnetic disturbances) far more than by phone, so one
@@ -12,6 +13,10 @@ offset serves all phones; per-phone values are kept in the metadata for informat
 
 Loss: L2 on the displacement + alpha * cross-entropy on walking/still. Adam, early stopping on
 the loss of held-out training logs, seeded and repeatable (deterministic CPU kernels).
+Chosen on the validation split (benchmarks/eval_pdr.py, 3 seeds): the amplitude-normalised
+features, the per-phone stratified early-stopping split, and the BiLSTM as default (CNN raw /
+RP and the constant-speed labels were worse on average; all are within the seed spread of the
+Weinberg baseline, see the eval script).
 """
 
 from __future__ import annotations
@@ -121,7 +126,7 @@ def _rotate(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PdrTrainConfig:
-    arch: str = 'cnn'  # 'cnn' | 'bilstm'
+    arch: str = 'bilstm'  # 'cnn' | 'bilstm' (best mean over 3 seeds on the validation split)
     input: str = 'raw'  # 'raw' | 'rp' (recurrence plots, CNN only)
     labels: str = 'steps'  # pseudo labels: 'steps' | 'constant'
     rp_eps: float = 0.5  # recurrence threshold, in training standard deviations

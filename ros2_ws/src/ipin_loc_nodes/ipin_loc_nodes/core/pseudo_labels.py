@@ -2,8 +2,8 @@
 
 Between consecutive landmarks the walk is a straight line (README of the data). Mode 'steps'
 moves along it with the detected steps: each step advances the walker by the same share of the
-segment, spread over the time since the previous step (the median step time after a pause), so standing still gives
-zero displacement and a pause mid-segment is kept. A segment with fewer than one detected step
+segment, spread over the time since the previous step (the median step time after a pause), so
+standing still gives zero displacement and a pause mid-segment is kept. A segment with fewer than one detected step
 falls back to constant speed. Mode 'constant' is the constant-speed variant (ablation).
 Only the time between the first and the last landmark is labelled (NaN elsewhere).
 """
@@ -20,7 +20,7 @@ from ipin_loc_nodes.core.getsensordata import SensorLog
 from ipin_loc_nodes.core.landmarks import Landmarks, interpolate_constant_speed, landmarks_of
 
 MODES = ('steps', 'constant')
-MAX_STEP_S = 1.0  # a step takes at most this long: a longer gap before a peak is a pause
+MAX_STEP_S = 1.0  # a longer gap between step peaks is a pause, not one slow step
 STILL_SPEED = 0.2  # m/s: constant mode calls a slower segment 'still'
 WALKING_SHARE = 0.5  # a window is 'walking' when the walker walks over this share of its stride
 
