@@ -102,5 +102,6 @@ def tiny_bundle(sim_dir, tmp_path_factory) -> Path:
     logs = load_logs([p for p in find_logs([sim_dir]) if 'train' in p.name],
                      progress=lambda _m: None)
     out = tmp_path_factory.mktemp('model') / 'bundle'
-    return train_bundle(logs, out, TrainConfig(pdr_epochs=4, wifi_max_epochs=80),
+    return train_bundle(logs, out,
+                        TrainConfig(pdr_arch='cnn', pdr_epochs=4, wifi_max_epochs=80),
                         progress=lambda _m: None)

@@ -25,7 +25,7 @@ def real_bundle(tmp_path_factory):
                       REAL_LOGS / 'IPIN2023_T3_TrainingTrial27_repetition02.txt'],
                      progress=lambda _m: None)
     out = tmp_path_factory.mktemp('real_model') / 'bundle'
-    return train_bundle(logs, out, TrainConfig(pdr_epochs=2, wifi_max_epochs=40),
+    return train_bundle(logs, out, TrainConfig(pdr_arch='cnn', pdr_epochs=2, wifi_max_epochs=40),
                         progress=lambda _m: None)
 
 

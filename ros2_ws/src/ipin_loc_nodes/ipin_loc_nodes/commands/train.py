@@ -13,8 +13,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--logs', nargs='+', required=True, metavar='DIR',
                         help='folders of GetSensorData logs (every *.txt) or single logs')
     parser.add_argument('--out', required=True, metavar='MODEL_DIR', help='bundle to write')
-    parser.add_argument('--pdr', choices=('cnn', 'lstm'), default='cnn',
-                        help='deep PDR network: CNN or bidirectional LSTM (default cnn)')
+    parser.add_argument('--pdr', choices=('cnn', 'lstm'), default='lstm',
+                        help='deep PDR network: CNN or bidirectional LSTM (default lstm, the '
+                        'better one on the validation split)')
     parser.add_argument('--input', choices=('raw', 'rp'), default='raw',
                         help='PDR input: raw window or recurrence plots (default raw)')
     parser.add_argument('--labels', choices=('steps', 'constant'), default='steps',

@@ -35,11 +35,11 @@ class Variant:
     labels: str = 'steps'
 
 
-BASE = Variant('CNN, raw, step pseudo labels')
+BASE = Variant('BiLSTM, raw, step pseudo labels', arch='bilstm')
 VARIANTS = (
-    Variant('BiLSTM, raw, step pseudo labels', arch='bilstm'),
-    Variant('CNN, recurrence plots, step pseudo labels', input='rp'),
-    Variant('CNN, raw, constant-speed pseudo labels', labels='constant'),
+    Variant('CNN, raw, step pseudo labels', arch='cnn'),
+    Variant('CNN, recurrence plots, step pseudo labels', arch='cnn', input='rp'),
+    Variant('BiLSTM, raw, constant-speed pseudo labels', arch='bilstm', labels='constant'),
 )
 
 
@@ -85,6 +85,8 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     base_dir = out / 'model_base'
+    config = dataclasses.replace(config, pdr_arch=BASE.arch, pdr_input=BASE.input,
+                                 pdr_labels=BASE.labels)
     train_bundle(train_logs, base_dir, config, progress=progress)
     base = load_bundle(base_dir)
     rows: list[Row] = []

@@ -20,7 +20,7 @@ from ipin_loc_nodes.core.model_bundle import Component, file_sha256, save_bundle
 
 @dataclass(frozen=True)
 class TrainConfig:
-    pdr_arch: str = 'cnn'  # 'cnn' | 'bilstm'
+    pdr_arch: str = 'bilstm'  # 'cnn' | 'bilstm' (bilstm: best mean on the validation split)
     pdr_input: str = 'raw'  # 'raw' | 'rp'
     pdr_labels: str = 'steps'  # 'steps' | 'constant'
     pdr_epochs: int = 30
