@@ -93,13 +93,18 @@ def test_run_fails_with_a_reason_when_a_node_dies(ros_env, sim_dir, tiny_bundle,
 
 
 def test_graph_command_prefixes_lines_and_stops_cleanly_on_sigterm(ros_env, tiny_bundle):
+    import threading
+
     import psutil
 
     proc = subprocess.Popen([sys.executable, '-m', 'ipin_loc_nodes.cli', 'graph', '--model',
                              str(tiny_bundle)], env=ros_env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 90
         children = []
         while time.monotonic() < deadline:
             children = psutil.Process(proc.pid).children(recursive=True)
@@ -107,12 +112,17 @@ def test_graph_command_prefixes_lines_and_stops_cleanly_on_sigterm(ros_env, tiny
                 break
             time.sleep(0.2)
         assert len(children) == 5
-        time.sleep(8.0)  # let them finish start-up (model loads)
+        # A node's first log line (after its model loads; slow on a busy machine).
+        while time.monotonic() < deadline and not any(
+                ln.startswith(('[kalman_fusion]', '[deep_pdr]')) for ln in lines):
+            time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
+    out = ''.join(lines)
     assert proc.returncode == 0, out
     assert 'started imu_windower, deep_pdr, wifi_locator, kalman_fusion, projection' in out
     assert '[kalman_fusion]' in out or '[deep_pdr]' in out
@@ -138,7 +148,10 @@ def test_fusion_goes_on_without_a_killed_wifi_locator_and_resumes(ros_env, sim_d
     convert(_test_log(sim_dir), mcap, datum=load_bundle(tiny_bundle).frame)
     log_lines = []
     graph = Graph(tiny_bundle, env=ros_env, out=_Lines(log_lines),
-                  overrides={'kalman_fusion': {'lag': 1.0, 'stale_after_s': 2.0}})
+                  # path constraint off: it bounds the covariance, and this test is about
+                  # dead reckoning alone while WiFi is gone
+                  overrides={'kalman_fusion': {'lag': 1.0, 'stale_after_s': 2.0,
+                                               'path_sigma_m': 0.0}})
     harness = Harness()
     harness.watch_diagnostics()
     fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)

@@ -244,3 +244,24 @@ def test_wifi_fix_objects_with_a_floor_distribution():
     assert fusion.counters['wifi_applied'] == 1
     (event,) = events_from(wifi_fixes=[fix])
     assert event.floor_prob == 0.9
+
+
+def test_path_constraint_pulls_a_drifting_track_onto_the_paths():
+    """With training paths, heading drift no longer carries the state away from them."""
+    from ipin_loc_nodes.core.projection import PathProjector
+
+    corridor = {0: np.column_stack([np.arange(0.0, 60.0, 0.5), np.zeros(120)])}
+    t0 = 0.0
+    # PDR walks east at 1 m/s with a 10 degree heading error: 7 m off after 40 m.
+    ang = np.radians(10.0)
+    odom = [OdomEvent(k * 0.5, 0.5 * k * np.cos(ang), 0.5 * k * np.sin(ang), np.eye(2) * 0.01)
+            for k in range(1, 81)]
+    free = fuse_events(KalmanFusion(FusionConfig(), t0, 0.0, 0.0, 0), odom)
+    paths = PathProjector(corridor, n_neighbours=3, max_spread_m=3.0, max_distance_m=10.0)
+    fusion = KalmanFusion(FusionConfig(path_sigma_m=2.0), t0, 0.0, 0.0, 0, paths=paths)
+    held = fuse_events(fusion, odom)
+    assert abs(free[-1].y) > 6.0
+    assert abs(held[-1].y) < 1.5
+    assert fusion.counters['path_updates'] == len(held)
+    off = KalmanFusion(FusionConfig(path_sigma_m=0.0), t0, 0.0, 0.0, 0, paths=paths)
+    assert fuse_events(off, odom)[-1].y == pytest.approx(free[-1].y)

@@ -439,8 +439,12 @@ def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tin
             core_events.append(conversions.odom_from_msg(msg))
         elif topic == topics.WIFI_POSE:
             core_events.append(conversions.wifi_fix_from_msg(msg, cfg.floor))
-    expected = kalman_fusion.fuse_events(kalman_fusion.KalmanFusion(cfg, t0, 0.0, 0.0, 0),
-                                         core_events)
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+    from ipin_loc_nodes.core.pipeline import projector_factory
+
+    paths = projector_factory(load_bundle(tiny_bundle))()  # the node's path constraint
+    expected = kalman_fusion.fuse_events(
+        kalman_fusion.KalmanFusion(cfg, t0, 0.0, 0.0, 0, paths=paths), core_events)
 
     fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
     pubs = {topic: harness.publisher(msg_type, topic) for topic, msg_type in (

@@ -43,6 +43,7 @@ class KalmanFusion(Node):
                               'Wall seconds of silence after which an input is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
         self.frame = bundle.frame
+        self.make_paths = pipeline.projector_factory(bundle)  # the path constraint's paths
         self.floors = self.config.floor
         self.filter = None
         self.t0 = None
@@ -92,7 +93,8 @@ class KalmanFusion(Node):
             return
         self.get_logger().info(f'initial pose t={t0:.3f} ({x0:.2f}, {y0:.2f}) floor {floor0}')
         self.t0 = t0
-        self.filter = kalman_fusion.KalmanFusion(self.config, t0, x0, y0, floor0)
+        self.filter = kalman_fusion.KalmanFusion(self.config, t0, x0, y0, floor0,
+                                                 paths=self.make_paths())
         self.release()
 
     def on_odom(self, msg: PoseWithCovarianceStamped) -> None:

@@ -235,6 +235,7 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     node = None
     try:
         node = node_cls()
+        node.get_logger().info('ready')  # start-up (imports, model) is done
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

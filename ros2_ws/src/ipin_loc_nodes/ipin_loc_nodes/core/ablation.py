@@ -91,23 +91,37 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     base = load_bundle(base_dir)
     rows: list[Row] = []
 
+    def loc(pdr: str, wifi: str, paths: bool = True) -> Localizer:
+        loc_ = Localizer.from_bundle(base, pdr, wifi)
+        if not paths:
+            loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
+        return loc_
+
     progress('[ablate] classic pipeline (Weinberg PDR + kNN fingerprinting)')
-    classic, _, _ = _evaluate(Localizer.from_bundle(base, 'classic', 'knn'), val_logs)
+    classic, _, _ = _evaluate(loc('classic', 'knn', paths=False), val_logs)
+    classic_paths, _, _ = _evaluate(loc('classic', 'knn'), val_logs)
     rows += [Row('classic', 'Weinberg PDR alone', classic['pdr']),
              Row('classic', 'kNN WiFi alone', classic['wifi']),
              Row('classic', 'KF (Weinberg + kNN)', classic['kf']),
-             Row('classic', 'KF + projection (Weinberg + kNN)', classic['projected'])]
+             Row('classic', 'KF + projection (Weinberg + kNN)', classic['projected']),
+             Row('classic', 'KF with path constraint + projection (Weinberg + kNN)',
+                 classic_paths['projected'])]
 
     progress(f'[ablate] deep pipeline ({BASE.name} + WiFi VAE)')
-    deep, per_log, results = _evaluate(Localizer.from_bundle(base, 'deep', 'vae'), val_logs)
+    deep, _, _ = _evaluate(loc('deep', 'vae', paths=False), val_logs)
+    full, per_log, results = _evaluate(loc('deep', 'vae'), val_logs)
     rows += [Row('deep', f'deep PDR alone ({BASE.name})', deep['pdr']),
              Row('deep', 'WiFi VAE alone', deep['wifi']),
              Row('deep', 'KF (deep PDR + VAE)', deep['kf']),
-             Row('deep', 'KF + projection (deep PDR + VAE)', deep['projected'])]
-    mixed, _, _ = _evaluate(Localizer.from_bundle(base, 'deep', 'knn'), val_logs)
-    rows.append(Row('deep', 'KF + projection (deep PDR + kNN)', mixed['projected']))
-    mixed, _, _ = _evaluate(Localizer.from_bundle(base, 'classic', 'vae'), val_logs)
-    rows.append(Row('deep', 'KF + projection (Weinberg + VAE)', mixed['projected']))
+             Row('deep', 'KF + projection (deep PDR + VAE)', deep['projected']),
+             Row('deep', 'KF with path constraint (deep PDR + VAE)', full['kf']),
+             Row('deep', 'KF with path constraint + projection (deep PDR + VAE): full system',
+                 full['projected'])]
+    mixed, _, _ = _evaluate(loc('deep', 'knn'), val_logs)
+    rows.append(Row('mixed', 'full system with kNN instead of the VAE', mixed['projected']))
+    mixed, _, _ = _evaluate(loc('classic', 'vae'), val_logs)
+    rows.append(Row('mixed', 'full system with Weinberg instead of the deep PDR',
+                    mixed['projected']))
 
     pngs = out / 'trajectories'
     for log, res, errs in zip(val_logs, results, per_log):
@@ -123,7 +137,7 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
         stats, _, _ = _evaluate(Localizer.from_bundle(load_bundle(vdir), 'deep', 'vae'),
                                 val_logs)
         rows += [Row('variant', f'deep PDR alone ({v.name})', stats['pdr']),
-                 Row('variant', f'KF + projection ({v.name} + VAE)', stats['projected'])]
+                 Row('variant', f'full system with {v.name}', stats['projected'])]
     progress(f'[ablate] done in {time.perf_counter() - started:.0f} s')
     return rows, pngs
 

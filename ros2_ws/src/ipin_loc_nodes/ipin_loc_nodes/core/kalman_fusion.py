@@ -59,6 +59,11 @@ class FusionConfig:
     max_consecutive_gated: int = setting(
         3, 'After this many rejected fixes in a row the next one is applied anyway, with P '
         'inflated by the innovation, so a filter that drifted away comes back (0: never).')
+    path_sigma_m: float = setting(
+        3.0, 'Map-free path constraint: at each output the projection of the state onto the '
+        'training paths (PathProjector) updates the filter as a measurement with this standard '
+        'deviation per axis (m), so heading drift cannot carry the state off the walkable '
+        'paths; 0: off. Only applies when the filter is given paths.')
     floor: FloorConfig = setting(FloorConfig(),
                                  'Barometric floor tracking and the z of each floor.')
 
@@ -68,7 +73,7 @@ class FusionConfig:
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f'gate_probability must be in (0, 1), got {self.gate_probability}')
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
-                     'wifi_cov_scale', 'wifi_min_sigma_m'):
+                     'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
         if self.max_consecutive_gated < 0:
@@ -149,11 +154,14 @@ class KalmanFusion:
     """Streaming PDR + WiFi + barometer fusion; every add_* returns the poses it completed."""
 
     def __init__(self, config: FusionConfig, t0: float, x0: float, y0: float,
-                 floor0: int) -> None:
+                 floor0: int, paths=None) -> None:
+        """paths: a core.projection.PathProjector of the training paths, for the path
+        constraint (config.path_sigma_m); None: no constraint."""
         for name, v in (('t0', t0), ('x0', x0), ('y0', y0)):
             if not math.isfinite(v):
                 raise ValueError(f'{name} must be finite, got {v!r}')
         self.config = config
+        self.paths = paths if config.path_sigma_m > 0 else None
         self.t0 = quantize_seconds(float(t0))
         self.floor_tracker = BarometricFloorTracker(int(floor0), self.t0, config.floor)
         self._gate = config.gate_chi2
@@ -174,7 +182,8 @@ class KalmanFusion:
         self._consecutive_gated = 0
         self.counters = dict.fromkeys(
             ('odom', 'odom_before_start', 'wifi', 'wifi_applied', 'wifi_gated', 'wifi_forced',
-             'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs', 'late_same_stamp'), 0)
+             'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs', 'late_same_stamp',
+             'path_updates'), 0)
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -367,7 +376,20 @@ class KalmanFusion:
         self.kf.update(z, R=R)
         self.counters['wifi_applied'] += 1
 
+    def _constrain_to_paths(self, t: float) -> None:
+        """Pull the state toward the nearest training paths of its floor (a measurement of
+        the projected position); nothing where the projector leaves the state unchanged."""
+        before = self.paths.unprojected
+        px, py = self.paths.project(t, float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
+                                    self.floor_tracker.floor)
+        if self.paths.unprojected != before:
+            return
+        self.kf.update(np.array([[px], [py]]), R=np.eye(DIM_Z) * self.config.path_sigma_m**2)
+        self.counters['path_updates'] += 1
+
     def _output(self, t: float) -> FusedPose:
+        if self.paths is not None:
+            self._constrain_to_paths(t)
         self._next_k += 1
         self.counters['outputs'] += 1
         floor = self.floor_tracker.floor

@@ -210,7 +210,8 @@ def run_batch(loc: Localizer, log: SensorLog) -> BatchResult:
         events += [wifi_event(f, loc.fusion) for f in res.wifi]
     pres = pressure_stream(log)
     events += [PressureEvent(float(t), float(p)) for t, p in zip(pres.t, pres.pascal)]
-    fusion = KalmanFusion(loc.fusion, t0, x0, y0, floor0)
+    paths = loc.make_projector() if loc.make_projector is not None else None
+    fusion = KalmanFusion(loc.fusion, t0, x0, y0, floor0, paths=paths)
     res.fused = fuse_events(fusion, events)
     projector = loc.make_projector() if loc.make_projector is not None else None
     final = []
