@@ -225,7 +225,7 @@ def main() -> int:
     log = parse_logfile(largest)
     say(f'graph at --max on {largest.name} ({log.duration:.0f} s of log)')
     domain = random.Random(os.getpid()).randint(1, 100)
-    wall, mon, _ = run_graph(model, largest, tmp / 'max.csv', ['--max'], domain)
+    wall, mon, summary = run_graph(model, largest, tmp / 'max.csv', ['--max'], domain)
     est = read_est_csv(tmp / 'max.csv')
     ref = run_batch(loc, log.without_landmarks()).estimates
     same = len(est) == len(ref) and bool(np.all(np.hypot(est.x - ref.x, est.y - ref.y) < 1e-6))
@@ -237,6 +237,14 @@ def main() -> int:
                  f'{wall:.1f} s wall, start-up included)', '>= 30x',
                  f'`ipin-loc run --max` on {largest.name}; rows == batch: {same} '
                  f'({len(est)} rows, zero loss)'))
+    import re
+
+    found = re.search(r'real-time factor ([0-9.]+); player ([0-9.]+) s, graph start-up '
+                      r'([0-9.]+) s', summary)
+    if found:
+        rows.append(('graph real-time factor at --max, after start-up',
+                     f'{float(found[1]):.1f}x (player {found[2]} s; start-up {found[3]} s '
+                     'not counted)', '>= 30x', 'the summary line of `ipin-loc run --max`'))
     rows.append(('where the time goes at --max (CPU s per node)', cpu, '-',
                  'psutil user+system time of each node process, whole run'))
 

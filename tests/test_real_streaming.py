@@ -1,4 +1,4 @@
-"""On a real IPIN 2023 log: the ROS 2 graph's EST.csv equals `run --batch` at --max.
+"""On a real IPIN 2023 log: the graph's EST.csv equals `run --batch` at --max, --rate 10, 1.
 
 Skipped without the shared data. The model is trained briefly on two real logs (a test may
 train only tiny models); the comparison is about the graph losing or reordering nothing on real
@@ -29,16 +29,31 @@ def real_bundle(tmp_path_factory):
                         progress=lambda _m: None)
 
 
-def test_real_log_streaming_equals_batch(real_bundle, real_logs_dir, ros_env, tmp_path):
+@pytest.fixture(scope='module')
+def real_batch_csv(real_bundle, tmp_path_factory):
+    from conftest import REAL_LOGS
+    from ipin_loc_nodes.cli import main
+
+    out = tmp_path_factory.mktemp('real_batch') / 'batch.csv'
+    assert main(['run', '--model', str(real_bundle), '--log', str(REAL_LOGS / TEST_LOG),
+                 '--out', str(out), '--batch']) == 0
+    return out
+
+
+TEST_LOG = 'IPIN2023_T3_TrainingTrial27_repetition03.txt'  # the shortest log (147 s)
+
+
+@pytest.mark.parametrize('speed', [['--max'], ['--rate', '10'], ['--rate', '1']],
+                         ids=['max', 'rate10', 'rate1'])
+def test_real_log_streaming_equals_batch(speed, real_bundle, real_batch_csv, real_logs_dir,
+                                         ros_env, tmp_path):
     from ipin_loc_nodes.cli import main
     from ipin_loc_nodes.core.estimates import read_est_csv
 
-    log = real_logs_dir / 'IPIN2023_T3_TrainingTrial27_repetition03.txt'
-    batch, graph = tmp_path / 'batch.csv', tmp_path / 'graph.csv'
-    assert main(['run', '--model', str(real_bundle), '--log', str(log), '--out', str(batch),
-                 '--batch']) == 0
+    log = real_logs_dir / TEST_LOG
+    batch, graph = real_batch_csv, tmp_path / 'graph.csv'
     assert main(['run', '--model', str(real_bundle), '--log', str(log), '--out', str(graph),
-                 '--max', '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']]) == 0
+                 *speed, '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']]) == 0
     a, b = read_est_csv(batch), read_est_csv(graph)
     assert len(a) == len(b) > 150
     assert np.array_equal(a.t, b.t) and np.array_equal(a.floor, b.floor)
