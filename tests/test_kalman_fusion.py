@@ -265,3 +265,22 @@ def test_path_constraint_pulls_a_drifting_track_onto_the_paths():
     assert fusion.counters['path_updates'] == len(held)
     off = KalmanFusion(FusionConfig(path_sigma_m=0.0), t0, 0.0, 0.0, 0, paths=paths)
     assert fuse_events(off, odom)[-1].y == pytest.approx(free[-1].y)
+
+
+def test_heading_bias_state_learns_a_constant_pdr_heading_error():
+    """PDR 15 deg off, WiFi at the truth every 4 s: the EKF's bias state finds the error."""
+    rng = np.random.default_rng(0)
+    ang = np.radians(15.0)
+    odom = [OdomEvent(k * 0.5, 0.5 * k * np.cos(ang), 0.5 * k * np.sin(ang), np.eye(2) * 0.01)
+            for k in range(1, 241)]  # 1 m/s east (truth) for 120 s
+    fixes = [WifiEvent(t, t * 1.0 + rng.normal(0, 2.0), rng.normal(0, 2.0), np.eye(2) * 4.0, 0)
+             for t in np.arange(4.0, 120.0, 4.0)]
+    plain = KalmanFusion(FusionConfig(), 0.0, 0.0, 0.0, 0)
+    ekf = KalmanFusion(FusionConfig(heading_bias_sigma_deg=20.0), 0.0, 0.0, 0.0, 0)
+    out_plain = fuse_events(plain, odom + fixes)
+    out_ekf = fuse_events(ekf, odom + fixes)
+    assert ekf.kf.x.shape == (3, 1) and plain.kf.x.shape == (2, 1)
+    assert math.degrees(ekf.kf.x[2, 0]) == pytest.approx(-15.0, abs=3.0)
+    err = lambda poses: np.mean([abs(p.y) for p in poses[-80:]])  # noqa: E731
+    assert err(out_ekf) < 0.5 * err(out_plain)
+    assert out_ekf[-1].cov.shape == (2, 2)

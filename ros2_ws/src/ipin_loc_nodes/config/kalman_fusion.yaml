@@ -22,5 +22,7 @@ kalman_fusion:
     # wifi_min_sigma_m: 1.0       # floor on R's standard deviations (m)
     # gate_probability: 0.999     # Mahalanobis gate on WiFi fixes (chi-square, 2 dof)
     # max_consecutive_gated: 3    # after this many rejections in a row, the next fix is applied
+    # heading_bias_sigma_deg: 10.0  # EKF heading-bias state, initial std (deg); 0: off
+    # heading_bias_walk_deg: 0.5    # its random walk (deg per sqrt(s))
     # path_sigma_m: 3.0           # path constraint: the projection of the state onto the
                                   # training paths updates the filter with this std (m); 0: off

@@ -91,31 +91,39 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     base = load_bundle(base_dir)
     rows: list[Row] = []
 
-    def loc(pdr: str, wifi: str, paths: bool = True) -> Localizer:
+    def loc(pdr: str, wifi: str, paths: bool = True, bias: bool = True) -> Localizer:
         loc_ = Localizer.from_bundle(base, pdr, wifi)
         if not paths:
             loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
+        if not bias:
+            loc_.fusion = dataclasses.replace(loc_.fusion, heading_bias_sigma_deg=0.0)
         return loc_
 
     progress('[ablate] classic pipeline (Weinberg PDR + kNN fingerprinting)')
-    classic, _, _ = _evaluate(loc('classic', 'knn', paths=False), val_logs)
-    classic_paths, _, _ = _evaluate(loc('classic', 'knn'), val_logs)
+    classic, _, _ = _evaluate(loc('classic', 'knn', paths=False, bias=False), val_logs)
+    classic_paths, _, _ = _evaluate(loc('classic', 'knn', bias=False), val_logs)
+    classic_full, _, _ = _evaluate(loc('classic', 'knn'), val_logs)
     rows += [Row('classic', 'Weinberg PDR alone', classic['pdr']),
              Row('classic', 'kNN WiFi alone', classic['wifi']),
              Row('classic', 'KF (Weinberg + kNN)', classic['kf']),
              Row('classic', 'KF + projection (Weinberg + kNN)', classic['projected']),
              Row('classic', 'KF with path constraint + projection (Weinberg + kNN)',
-                 classic_paths['projected'])]
+                 classic_paths['projected']),
+             Row('classic', '+ heading-bias state: full classic system',
+                 classic_full['projected'])]
 
     progress(f'[ablate] deep pipeline ({BASE.name} + WiFi VAE)')
-    deep, _, _ = _evaluate(loc('deep', 'vae', paths=False), val_logs)
+    deep, _, _ = _evaluate(loc('deep', 'vae', paths=False, bias=False), val_logs)
+    deep_paths, _, _ = _evaluate(loc('deep', 'vae', bias=False), val_logs)
     full, per_log, results = _evaluate(loc('deep', 'vae'), val_logs)
     rows += [Row('deep', f'deep PDR alone ({BASE.name})', deep['pdr']),
              Row('deep', 'WiFi VAE alone', deep['wifi']),
              Row('deep', 'KF (deep PDR + VAE)', deep['kf']),
              Row('deep', 'KF + projection (deep PDR + VAE)', deep['projected']),
-             Row('deep', 'KF with path constraint (deep PDR + VAE)', full['kf']),
-             Row('deep', 'KF with path constraint + projection (deep PDR + VAE): full system',
+             Row('deep', 'KF with path constraint + projection (deep PDR + VAE)',
+                 deep_paths['projected']),
+             Row('deep', '+ heading-bias state (EKF): KF alone', full['kf']),
+             Row('deep', '+ heading-bias state (EKF) + projection: full system',
                  full['projected'])]
     mixed, _, _ = _evaluate(loc('deep', 'knn'), val_logs)
     rows.append(Row('mixed', 'full system with kNN instead of the VAE', mixed['projected']))

@@ -29,6 +29,7 @@ from ipin_loc_nodes.core.floor import BarometricFloorTracker, FloorConfig, setti
 
 STATE_X = 0  # east (m), map frame
 STATE_Y = 1  # north (m), map frame
+STATE_BIAS = 2  # heading bias of the PDR (rad), only with FusionConfig.heading_bias_sigma_deg
 DIM_X = 2
 DIM_Z = 2  # a WiFi fix measures (x, y) directly: H = I
 
@@ -59,6 +60,12 @@ class FusionConfig:
     max_consecutive_gated: int = setting(
         3, 'After this many rejected fixes in a row the next one is applied anyway, with P '
         'inflated by the innovation, so a filter that drifted away comes back (0: never).')
+    heading_bias_sigma_deg: float = setting(
+        0.0, 'Estimate a constant-ish PDR heading bias as a third state (an extended Kalman '
+        'filter: each odom increment is rotated by it), with this initial standard deviation '
+        '(deg); 0: position-only filter.')
+    heading_bias_walk_deg: float = setting(
+        0.5, 'Random walk of the heading bias, standard deviation per sqrt(second) (deg).')
     path_sigma_m: float = setting(
         3.0, 'Map-free path constraint: at each output the projection of the state onto the '
         'training paths (PathProjector) updates the filter as a measurement with this standard '
@@ -73,7 +80,8 @@ class FusionConfig:
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f'gate_probability must be in (0, 1), got {self.gate_probability}')
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
-                     'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m'):
+                     'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m',
+                     'heading_bias_sigma_deg', 'heading_bias_walk_deg'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
         if self.max_consecutive_gated < 0:
@@ -165,13 +173,17 @@ class KalmanFusion:
         self.t0 = quantize_seconds(float(t0))
         self.floor_tracker = BarometricFloorTracker(int(floor0), self.t0, config.floor)
         self._gate = config.gate_chi2
-        kf = KalmanFilter(dim_x=DIM_X, dim_z=DIM_Z)
-        kf.x = np.array([[float(x0)], [float(y0)]])
-        kf.P = np.eye(DIM_X) * config.initial_sigma_m**2
-        kf.F = np.eye(DIM_X)
-        kf.B = np.eye(DIM_X)
-        kf.H = np.eye(DIM_Z, DIM_X)
-        kf.Q = np.zeros((DIM_X, DIM_X))
+        self.dim_x = DIM_X + (1 if config.heading_bias_sigma_deg > 0 else 0)
+        kf = KalmanFilter(dim_x=self.dim_x, dim_z=DIM_Z)
+        kf.x = np.zeros((self.dim_x, 1))
+        kf.x[STATE_X, 0], kf.x[STATE_Y, 0] = float(x0), float(y0)
+        kf.P = np.eye(self.dim_x) * config.initial_sigma_m**2
+        if self.dim_x > DIM_X:
+            kf.P[STATE_BIAS, STATE_BIAS] = math.radians(config.heading_bias_sigma_deg) ** 2
+        kf.F = np.eye(self.dim_x)
+        kf.B = np.eye(self.dim_x, DIM_X)
+        kf.H = np.eye(DIM_Z, self.dim_x)
+        kf.Q = np.zeros((self.dim_x, self.dim_x))
         self.kf = kf
         self._t_state = self.t0  # time the filter state refers to
         self._odom_ref: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, xy, cov)
@@ -189,11 +201,11 @@ class KalmanFusion:
     @property
     def x(self) -> np.ndarray:
         """(2,) posterior position (m) at state_time."""
-        return self.kf.x[:, 0].copy()
+        return self.kf.x[:DIM_X, 0].copy()
 
     @property
     def P(self) -> np.ndarray:  # noqa: N802 (textbook name)
-        return self.kf.P.copy()
+        return self.kf.P[:DIM_X, :DIM_X].copy()
 
     @property
     def state_time(self) -> float:
@@ -352,7 +364,21 @@ class KalmanFusion:
                              + cfg.process_noise_per_s * (t - self._t_state))
         if q_odom is not None:
             q = q + (frac - frac_prev) * q_odom
-        self.kf.predict(u=u.reshape(DIM_X, 1), Q=q)
+        if self.dim_x == DIM_X:
+            self.kf.predict(u=u.reshape(DIM_X, 1), Q=q)
+        else:  # EKF step: x += R(b) u; F is the Jacobian of that in b
+            b = float(self.kf.x[STATE_BIAS, 0])
+            c, s_ = math.cos(b), math.sin(b)
+            ur = np.array([c * u[0] - s_ * u[1], s_ * u[0] + c * u[1]])
+            F = np.eye(self.dim_x)  # noqa: N806 (textbook name)
+            F[STATE_X, STATE_BIAS], F[STATE_Y, STATE_BIAS] = -ur[1], ur[0]
+            Q = np.zeros((self.dim_x, self.dim_x))  # noqa: N806
+            Q[:DIM_X, :DIM_X] = q
+            Q[STATE_BIAS, STATE_BIAS] = (math.radians(cfg.heading_bias_walk_deg) ** 2
+                                         * (t - self._t_state))
+            self.kf.x[STATE_X, 0] += ur[0]
+            self.kf.x[STATE_Y, 0] += ur[1]
+            self.kf.P = F @ self.kf.P @ F.T + Q
         self._odom_at_state = odom_t
         self._t_state = t
 
@@ -370,7 +396,7 @@ class KalmanFusion:
                 self._consecutive_gated += 1
                 self.counters['wifi_gated'] += 1
                 return
-            self.kf.P = self.kf.P + y @ y.T  # we were lost: trust the fix
+            self.kf.P[:DIM_X, :DIM_X] += y @ y.T  # we were lost: trust the fix
             self.counters['wifi_forced'] += 1
         self._consecutive_gated = 0
         self.kf.update(z, R=R)
@@ -394,7 +420,8 @@ class KalmanFusion:
         self.counters['outputs'] += 1
         floor = self.floor_tracker.floor
         return FusedPose(t=t, x=float(self.kf.x[STATE_X, 0]), y=float(self.kf.x[STATE_Y, 0]),
-                         floor=floor, z=self.config.floor.z_of(floor), cov=self.kf.P.copy())
+                         floor=floor, z=self.config.floor.z_of(floor),
+                         cov=self.kf.P[:DIM_X, :DIM_X].copy())
 
 
 def sort_events(events: Iterable[Event]) -> list[Event]:

@@ -32,6 +32,7 @@ class TrainConfig:
     projection_max_distance_m: float = 5.0  # farther from every training position: unchanged
     path_spacing_m: float = 0.5
     integrator_cov_growth: float = 0.02
+    heading_bias_sigma_deg: float = 10.0  # the filter's PDR heading-bias state (0: off)
 
 
 def find_logs(paths: list[str | Path]) -> list[Path]:
@@ -117,7 +118,8 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     floor_z = estimate_floor_z(
         [(pressure_stream(log).t, pressure_stream(log).pascal, lm.t, lm.floor)
          for log, lm in zip(logs, lms)])
-    fusion = FusionConfig(floor=FloorConfig(floor_z=floor_z))
+    fusion = FusionConfig(heading_bias_sigma_deg=config.heading_bias_sigma_deg,
+                          floor=FloorConfig(floor_z=floor_z))
     progress(f'[train] floors {sorted(positions)}, z {floor_z}')
 
     import torch
