@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     _step(4, total, 'scoring every stage (batch replay of the same core objects)')
     bundle = load_bundle(model)
     loc = Localizer.from_bundle(bundle)
-    per_log, streamed, max_diff = [], [], 0.0
+    per_log, max_diff = [], 0.0
     png_dir = out / 'trajectories'
     for p in test_paths:
         full = parse_logfile(p)
@@ -110,9 +110,8 @@ def run(args: argparse.Namespace) -> int:
         per_log.append(errs)
         tracks, wifi = stage_tracks(res)
         p75 = {k: float(np.percentile(v, 75)) for k, v in errs.items()}
-        _step_png = plot_trajectory(png_dir / f'{p.stem}.png', p.stem,
+        plot_trajectory(png_dir / f'{p.stem}.png', p.stem,
                                     Track(lm.t, lm.xy, lm.floor), tracks, wifi, p75)
-        streamed.append(_step_png)
 
     _step(5, total, 'results')
     stats = pooled(per_log)

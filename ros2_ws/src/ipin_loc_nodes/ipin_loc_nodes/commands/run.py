@@ -131,7 +131,7 @@ def _write_stages(out: Path, result, frame) -> None:
         tr = tracks.get(stage)
         if tr is None or len(tr.t) == 0:
             continue
-        t, keep = tr.t, np.concatenate([[True], np.diff(tr.t) > 0]) if len(tr.t) else []
+        keep = np.concatenate([[True], np.diff(tr.t) > 0])  # EST.csv needs increasing t
         poses = [FinalPose(float(a), float(xy[0]), float(xy[1]), float(z_of.get(int(f), 0.0)),
-                           int(f)) for a, xy, f in zip(t[keep], tr.xy[keep], tr.floor[keep])]
+                           int(f)) for a, xy, f in zip(tr.t[keep], tr.xy[keep], tr.floor[keep])]
         write_est_csv(stage_path(out, stage), Estimates.from_poses(poses, frame))

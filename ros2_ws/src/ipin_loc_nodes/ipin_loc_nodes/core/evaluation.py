@@ -40,7 +40,8 @@ def stage_tracks(res: BatchResult) -> tuple[dict[str, Track], WifiFixes]:
         e = res.estimates
         tracks['projected'] = Track(e.t, e.xy, np.asarray(e.floor, int))
     valid = [f for f in res.wifi if f.valid]
-    wifi = WifiFixes(np.array([f.t for f in valid]), np.array([[f.x, f.y] for f in valid]).reshape(-1, 2),
+    wifi = WifiFixes(np.array([f.t for f in valid]),
+                     np.array([[f.x, f.y] for f in valid]).reshape(-1, 2),
                      np.array([f.floor for f in valid], dtype=int),
                      np.array([f.cov for f in valid]).reshape(-1, 2, 2))
     if len(valid):

@@ -115,9 +115,8 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     positions = training_positions([(lm.xy, lm.floor) for lm in lms], config.path_spacing_m)
     projector = PathProjector(positions, config.projection_neighbours,
                               config.projection_spread_m, config.projection_max_distance_m)
-    floor_z = estimate_floor_z(
-        [(pressure_stream(log).t, pressure_stream(log).pascal, lm.t, lm.floor)
-         for log, lm in zip(logs, lms)])
+    pressures = [pressure_stream(log) for log in logs]
+    floor_z = estimate_floor_z([(p.t, p.pascal, lm.t, lm.floor) for p, lm in zip(pressures, lms)])
     fusion = FusionConfig(heading_bias_sigma_deg=config.heading_bias_sigma_deg,
                           floor=FloorConfig(floor_z=floor_z))
     progress(f'[train] floors {sorted(positions)}, z {floor_z}')
