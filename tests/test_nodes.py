@@ -228,7 +228,8 @@ def mag_msg(t: float, field):
 # ----------------------------------------------------------------------------- imu_windower
 
 
-def test_imu_windower_node_matches_core_and_counts_bad_input(ros_env, harness):
+@pytest.mark.parametrize('executor', ['events', 'single'])
+def test_imu_windower_node_matches_core_and_counts_bad_input(ros_env, harness, executor):
     from sensor_msgs.msg import Image, Imu, MagneticField
 
     from ipin_loc_nodes.core.imu_windows import ImuWindower, WindowConfig
@@ -251,7 +252,7 @@ def test_imu_windower_node_matches_core_and_counts_bad_input(ros_env, harness):
     windows = harness.collect(Image, topics.IMU_WINDOWS)
     imu_pub = harness.publisher(Imu, topics.IMU)
     mag_pub = harness.publisher(MagneticField, topics.MAGNETIC_FIELD)
-    proc = start_node('imu_windower', ros_env)
+    proc = start_node('imu_windower', ros_env, executor=executor)
     try:
         wait_for(lambda: imu_pub.get_subscription_count() and mag_pub.get_subscription_count()
                  and harness.node.count_publishers(topics.IMU_WINDOWS), 30, 'imu_windower')
@@ -291,6 +292,9 @@ def test_model_nodes_exit_with_the_missing_file_named(ros_env, tmp_path):
         out = stop_node(proc, wait_exit=True)
         assert proc.returncode == 2, out
         assert 'no_model' in out and 'cannot start' in out and 'Traceback' not in out
+    proc = start_node('imu_windower', ros_env, executor='bogus')
+    out = stop_node(proc, wait_exit=True)
+    assert proc.returncode == 2 and "executor 'bogus'" in out and 'Traceback' not in out, out
     (tmp_path / 'empty').mkdir()
     proc = start_node('deep_pdr', ros_env, tmp_path / 'empty')
     out = stop_node(proc, wait_exit=True)

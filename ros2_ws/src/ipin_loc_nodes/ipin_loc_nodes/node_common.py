@@ -8,6 +8,7 @@ process with one clear line and a non-zero exit status instead of a traceback.
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import sys
 import time
@@ -235,10 +236,9 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     node = None
     try:
         node = node_cls()
+        executor = make_executor(node)
         node.get_logger().info('ready')  # start-up (imports, model) is done
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except StartupError as exc:
         print(f'{_node_name(node_cls)}: cannot start: {exc}', file=sys.stderr)
         return 2
@@ -249,6 +249,46 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+EXECUTORS = ('events', 'single')
+# spin() of the Jazzy EventsExecutor (rclpy 7.1) busy-loops and never fires timers; spin_once
+# with a timeout serves subscriptions and timers alike, so both executors are driven this way.
+SPIN_ONCE_TIMEOUT_S = 0.5
+
+
+def new_executor(kind: str, context=None):
+    """'events': rclpy's C++ EventsExecutor, about 5x less CPU per message than the Python
+    SingleThreadedExecutor, which rebuilds its wait set in Python for every callback
+    (benchmarks/bench_executor.py); it also serves callbacks in arrival order. 'single': the
+    SingleThreadedExecutor."""
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind != 'events':
+        raise StartupError(f'executor {kind!r}: expected one of {", ".join(EXECUTORS)}')
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        raise StartupError('this rclpy has no EventsExecutor: pass -p executor:=single') from None
+    try:
+        return EventsExecutor(context=context)
+    except io.UnsupportedOperation:  # it enables faulthandler on a stderr without a file
+        return SingleThreadedExecutor(context=context)  # descriptor (pytest's capture)
+
+
+def make_executor(node: Node):
+    """The executor named by the node's `executor` parameter, with the node added."""
+    kind = declare(node, 'executor', 'events', "Executor: 'events' (rclpy's C++ "
+                   "EventsExecutor, lighter per message) or 'single' (SingleThreadedExecutor).")
+    executor = new_executor(kind, node.context)
+    executor.add_node(node)
+    return executor
+
+
+def spin(executor) -> None:
+    """Serve callbacks until the executor's context shuts down (Ctrl-C, SIGTERM, shutdown())."""
+    while executor.context.ok():
+        executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
 
 
 def _node_name(node_cls: type) -> str:

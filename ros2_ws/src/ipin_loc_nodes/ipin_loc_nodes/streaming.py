@@ -116,14 +116,14 @@ def run_streaming(args, bundle) -> StreamResult:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from std_msgs.msg import Header
 
     from ipin_loc_msgs_py import qos
     from ipin_loc_nodes import conversions
     from ipin_loc_nodes.core.estimates import Estimates, write_est_csv
     from ipin_loc_nodes.graph import Graph
-    from ipin_loc_nodes.node_common import diagnostic_values
+    from ipin_loc_nodes.node_common import diagnostic_values, new_executor
     from ipin_loc_nodes.player import PlayError, PlayOptions, play
 
     from ipin_loc_nodes.core.pipeline import fusion_config_of
@@ -170,7 +170,7 @@ def run_streaming(args, bundle) -> StreamResult:
 
         recorder = PoseRecorder(node, args.record)
     end_pub = node.create_publisher(Header, topics.END_OF_LOG, qos.LATCHED)
-    executor = SingleThreadedExecutor(context=context)
+    executor = new_executor('events', context)
     executor.add_node(node)
     spinner = threading.Thread(target=_spin, args=(executor, ExternalShutdownException),
                                daemon=True)
@@ -274,10 +274,15 @@ def run_streaming(args, bundle) -> StreamResult:
 
 
 def _spin(executor, shutdown_exc) -> None:
+    from ipin_loc_nodes.node_common import spin
+
     try:
-        executor.spin()
+        spin(executor)
     except shutdown_exc:
         pass
+    except Exception:
+        if executor.context.ok():  # not the context going down during spin_once
+            raise
 
 
 def _watch(graph, stop: threading.Event) -> None:
