@@ -13,7 +13,7 @@ from ipin_loc_msgs_py.local_frame import quantize_seconds
 from ipin_loc_nodes.core.floor import FloorConfig
 from ipin_loc_nodes.core.kalman_fusion import (EVENT_ORDER, FusionConfig, KalmanFusion,
                                                OdomEvent, PressureEvent, WifiEvent, fuse_events,
-                                               sort_events)
+                                               pressure_event, sort_events)
 
 WIFI_COV = np.eye(2) * 9.0  # 3 m fixes
 ODOM_DT = 0.5
@@ -191,6 +191,28 @@ def test_pressure_drives_the_floor_and_z():
     assert floors[10.0] == (0, 0.0)
     assert floors[30.0] == (-1, -3.4)
     assert fusion.diagnostics()['floor_changes'] == 1
+
+
+@pytest.mark.parametrize('delay', [0.5, 2.0])
+def test_pressure_delay_moves_the_floor_change_by_exactly_the_delay(delay):
+    floors = FloorConfig(floor_z={0: 0.0, -1: -3.4})
+    t = quantize_seconds(np.arange(0.0, 40.0, 0.1))
+    pa = 100000.0 + 40.0 * np.clip((t - 15.0) / 10.0, 0.0, 1.0)
+
+    def first_floor_minus_1(cfg: FusionConfig) -> float:
+        events, _, _ = straight_walk(40.0)
+        events += [pressure_event(a, b, cfg) for a, b in zip(t, pa)]
+        poses = fuse_events(KalmanFusion(cfg, 5.0, 0.0, 0.0, 0), events)
+        return min(p.t for p in poses if p.floor == -1)
+
+    undelayed = first_floor_minus_1(FusionConfig(floor=floors, pressure_delay_s=0.0))
+    assert 15.0 < undelayed < 30.0
+    assert first_floor_minus_1(FusionConfig(floor=floors, pressure_delay_s=delay)) == (
+        undelayed + delay)
+    assert pressure_event(12.3, 1e5, FusionConfig(pressure_delay_s=0.5)) == PressureEvent(
+        12.8, 1e5)
+    with pytest.raises(ValueError, match='pressure_delay_s'):
+        FusionConfig(pressure_delay_s=-1.0)
 
 
 def test_invalid_and_early_fixes_are_counted_not_applied():

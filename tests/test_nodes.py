@@ -438,7 +438,7 @@ def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tin
     core_events = []
     for _, _, topic, msg in events:
         if topic == topics.PRESSURE:
-            core_events.append(conversions.pressure_event_from_msg(msg))
+            core_events.append(conversions.pressure_event_from_msg(msg, cfg))
         elif topic == topics.PDR_POSE:
             core_events.append(conversions.odom_from_msg(msg))
         elif topic == topics.WIFI_POSE:
@@ -475,6 +475,54 @@ def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tin
         assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == (pose.x, pose.y)
     end_x = fused[-1].pose.pose.position.x
     assert abs(end_x - truth(50.0)) < 0.25 * abs(drift * truth(50.0) - truth(50.0))
+
+
+def test_kalman_fusion_node_does_not_wait_for_the_next_barometer_sample(ros_env, harness,
+                                                                          tiny_bundle):
+    """With pressure_delay_s, a pose goes out as soon as its PDR step arrives: the barometer
+    samples it needs are those stamped up to t - delay, already in. One beyond that is held."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from sensor_msgs.msg import FluidPressure
+
+    from ipin_loc_msgs_py import qos
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core import pipeline
+    from ipin_loc_nodes.core.deep_pdr import OdomPose
+    from ipin_loc_nodes.core.model_bundle import load_bundle
+
+    delay = pipeline.fusion_config_of(load_bundle(tiny_bundle)).pressure_delay_s
+    assert delay == 0.5
+    fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
+    pres_pub = harness.publisher(FluidPressure, topics.PRESSURE)
+    odom_pub = harness.publisher(PoseWithCovarianceStamped, topics.PDR_POSE)
+    init_pub = harness.publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE, qos.LATCHED)
+
+    def pressure(t):
+        pres_pub.publish(FluidPressure(header=conversions.header(t, 'phone'),
+                                       fluid_pressure=101325.0))
+
+    def odom(t):
+        pose = OdomPose(t=t, x=t - 10.0, y=0.0, yaw=0.0, cov=np.eye(2) * 0.01)
+        odom_pub.publish(conversions.odom_to_msg(pose, 'odom'))
+
+    proc = start_node('kalman_fusion', ros_env, tiny_bundle, lag=30.0)
+    try:
+        _wait_matched(harness, [pres_pub, odom_pub, init_pub], topics.FUSED_POSE)
+        init_pub.publish(PoseWithCovarianceStamped(header=conversions.header(10.0, 'map')))
+        for t in np.round(np.arange(9.0, 11.65, 0.1), 1):  # the last sample is at 11.6
+            pressure(float(t))
+        for t in (10.0, 10.5, 11.0, 11.5, 12.0, 12.5):
+            odom(t)
+        wait_for(lambda: len(fused) == 5, 10, 'poses up to 11.6 + delay')
+        time.sleep(2.0)  # far less than lag: the pose at 12.5 needs a sample >= 12.0
+        held = len(fused)
+        pressure(12.0)
+        wait_for(lambda: len(fused) == 6, 10, 'the pose at 12.5')
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert held == 5
+    assert [_stamp(m) for m in fused] == [10.0, 10.5, 11.0, 11.5, 12.0, 12.5]
 
 
 def test_projection_node_lands_on_a_training_path(ros_env, harness, tiny_bundle):

@@ -26,5 +26,7 @@ kalman_fusion:
     # max_consecutive_gated: 3    # after this many rejections in a row, the next fix is applied
     # heading_bias_sigma_deg: 10.0  # EKF heading-bias state, initial std (deg); 0: off
     # heading_bias_walk_deg: 0.5    # its random walk (deg per sqrt(s))
+    # pressure_delay_s: 0.5       # a barometer sample stamped t counts from t + delay (s), so a
+                                  # pose need not wait for the next sample; 0: no delay
     # path_sigma_m: 3.0           # path constraint: the projection of the state onto the
                                   # training paths updates the filter with this std (m); 0: off

@@ -231,11 +231,11 @@ def map_pose_from_msg(msg: PoseWithCovarianceStamped, floors):
     return t, x, y, z, floor_of_z(z, floors), cov2
 
 
-def pressure_event_from_msg(msg: FluidPressure):
-    from ipin_loc_nodes.core.kalman_fusion import PressureEvent
+def pressure_event_from_msg(msg: FluidPressure, config):
+    """FluidPressure -> the fusion's PressureEvent under FusionConfig `config`."""
+    from ipin_loc_nodes.core.kalman_fusion import pressure_event
 
-    t, pascal = pressure_from_msg(msg)
-    return PressureEvent(t=t, pascal=pascal)
+    return pressure_event(*pressure_from_msg(msg), config)
 
 
 def initial_pose_from_msg(msg: PoseWithCovarianceStamped, frame):

@@ -61,7 +61,8 @@ class KalmanFusion(Node):
         self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
                                          qos.STREAM)
         self.diag.watch_publisher(topics.FUSED_POSE, self.pub)
-        # /wifi first: the executor serves ready subscriptions in creation order.
+        # /wifi first: the SingleThreadedExecutor serves ready subscriptions in creation order
+        # (the EventsExecutor serves them in arrival order, and a scan comes before its fix).
         self.create_subscription(String, relative(topics.WIFI), self.on_scan, qos.STREAM)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
                                  self.on_initial_pose, qos.LATCHED)
@@ -105,7 +106,8 @@ class KalmanFusion(Node):
                       lambda m: conversions.wifi_fix_from_msg(m, self.floors))
 
     def on_pressure(self, msg: FluidPressure) -> None:
-        self._enqueue(PRESSURE, topics.PRESSURE, msg, conversions.pressure_event_from_msg)
+        self._enqueue(PRESSURE, topics.PRESSURE, msg,
+                      lambda m: conversions.pressure_event_from_msg(m, self.config))
 
     def on_end(self, msg: Header) -> None:
         t_end = conversions.stamp_to_seconds(msg.stamp.sec, msg.stamp.nanosec)

@@ -71,6 +71,12 @@ class FusionConfig:
         'training paths (PathProjector) updates the filter as a measurement with this standard '
         'deviation per axis (m), so heading drift cannot carry the state off the walkable '
         'paths; 0: off. Only applies when the filter is given paths.')
+    pressure_delay_s: float = setting(
+        0.5, 'The barometer is applied this late (s): a sample stamped t counts from '
+        't + delay on. Longer than the longest gap between barometer samples, it lets the '
+        'streaming fusion emit a pose as soon as its PDR step arrives instead of waiting for '
+        'the next barometer sample to prove none is missing (the floor changes over seconds, '
+        'so it costs nothing in accuracy); 0: no delay.')
     floor: FloorConfig = setting(FloorConfig(),
                                  'Barometric floor tracking and the z of each floor.')
 
@@ -81,7 +87,7 @@ class FusionConfig:
             raise ValueError(f'gate_probability must be in (0, 1), got {self.gate_probability}')
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
                      'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m',
-                     'heading_bias_sigma_deg', 'heading_bias_walk_deg'):
+                     'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'pressure_delay_s'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
         if self.max_consecutive_gated < 0:
@@ -127,9 +133,14 @@ class WifiEvent:
 
 @dataclass(frozen=True)
 class PressureEvent:
-    t: float
+    t: float  # when the filter applies it: the sample's stamp + FusionConfig.pressure_delay_s
     pascal: float
     kind: str = 'pressure'
+
+
+def pressure_event(stamp: float, pascal: float, config: FusionConfig) -> PressureEvent:
+    """The event of a barometer sample stamped `stamp` (both the batch and streaming paths)."""
+    return PressureEvent(quantize_seconds(float(stamp) + config.pressure_delay_s), float(pascal))
 
 
 Event = Union[OdomEvent, WifiEvent, PressureEvent]
@@ -446,8 +457,8 @@ def fuse_events(fusion: KalmanFusion, events: Iterable[Event],
 
 
 def events_from(odom_poses: Iterable = (), wifi_fixes: Iterable = (),
-                pressure_t: Iterable[float] = (), pressure_pa: Iterable[float] = ()
-                ) -> list[Event]:
+                pressure_t: Iterable[float] = (), pressure_pa: Iterable[float] = (),
+                config: FusionConfig = FusionConfig()) -> list[Event]:
     """Events from the PDR's OdomPose and the WiFi locator's WifiFix objects (duck-typed: t, x,
     y, cov; fixes also floor, valid, floor_prob) and a pressure stream."""
     events: list[Event] = [OdomEvent(float(p.t), float(p.x), float(p.y), np.asarray(p.cov))
@@ -456,5 +467,5 @@ def events_from(odom_poses: Iterable = (), wifi_fixes: Iterable = (),
                          bool(f.valid), floor_probability(getattr(f, 'floor_prob', 1.0),
                                                          int(f.floor)))
                for f in wifi_fixes]
-    events += [PressureEvent(float(t), float(p)) for t, p in zip(pressure_t, pressure_pa)]
+    events += [pressure_event(t, p, config) for t, p in zip(pressure_t, pressure_pa)]
     return events

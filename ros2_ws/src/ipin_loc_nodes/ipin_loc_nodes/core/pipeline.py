@@ -19,7 +19,7 @@ from ipin_loc_nodes.core.estimates import Estimates
 from ipin_loc_nodes.core.getsensordata import SensorLog
 from ipin_loc_nodes.core.imu_windows import ImuWindow, WindowConfig, windows_from_streams
 from ipin_loc_nodes.core.kalman_fusion import (FusedPose, FusionConfig, KalmanFusion,
-                                               OdomEvent, PressureEvent, WifiEvent, fuse_events)
+                                               OdomEvent, WifiEvent, fuse_events, pressure_event)
 from ipin_loc_nodes.core.landmarks import landmarks_of
 from ipin_loc_nodes.core.model_bundle import Bundle, BundleError
 from ipin_loc_nodes.core.projection import PathProjector
@@ -209,7 +209,7 @@ def run_batch(loc: Localizer, log: SensorLog) -> BatchResult:
         res.wifi = [locate(scan) for scan in log.wifi]
         events += [wifi_event(f, loc.fusion) for f in res.wifi]
     pres = pressure_stream(log)
-    events += [PressureEvent(float(t), float(p)) for t, p in zip(pres.t, pres.pascal)]
+    events += [pressure_event(t, p, loc.fusion) for t, p in zip(pres.t, pres.pascal)]
     paths = loc.make_projector() if loc.make_projector is not None else None
     fusion = KalmanFusion(loc.fusion, t0, x0, y0, floor0, paths=paths)
     res.fused = fuse_events(fusion, events)
