@@ -39,8 +39,9 @@ def test_grid_stamps_and_layout():
     assert np.allclose(ks, np.round(ks), atol=1e-9)
     assert np.all(np.diff(ks) == pytest.approx(1.0))
     # First window: the first whose start is after both streams started.
-    assert windows[0].t_end - cfg.window_s >= max(imu.t[0], mag.t[0])
-    assert windows[0].t_end - cfg.stride_s - cfg.window_s < max(imu.t[0], mag.t[0])
+    first_both = max(imu.t[0], mag.t[0] + cfg.mag_delay_s)
+    assert windows[0].t_end - cfg.window_s >= first_both
+    assert windows[0].t_end - cfg.stride_s - cfg.window_s < first_both
     assert windows[0].t_end == quantize_seconds(windows[0].t_end)
     w = windows[2]
     assert w.data.shape == (16, 50) and w.data.dtype == np.float32
@@ -48,7 +49,7 @@ def test_grid_stamps_and_layout():
     assert grid[-1] < w.t_end and grid[0] == pytest.approx(w.t_end - 1.0)
     np.testing.assert_allclose(w.data[0], np.sin(grid), atol=2e-3)
     np.testing.assert_allclose(w.data[3], np.linalg.norm(w.data[0:3], axis=0), rtol=1e-5)
-    np.testing.assert_allclose(w.data[9], 1.0 * grid, atol=1e-3)  # mag y in uT
+    np.testing.assert_allclose(w.data[9], 1.0 * (grid - cfg.mag_delay_s), atol=1e-3)  # uT
     np.testing.assert_allclose(w.data[11], np.linalg.norm(w.data[8:11], axis=0), rtol=1e-5)
     np.testing.assert_allclose(np.linalg.norm(w.data[12:16], axis=0), 1.0, atol=1e-6)
 
@@ -56,16 +57,38 @@ def test_grid_stamps_and_layout():
 def test_emitted_only_when_both_streams_reach_t_end():
     imu, mag = make_streams(duration=4.0)
     windower = ImuWindower()
+    d = WindowConfig().mag_delay_s
     out = []
     for i in range(len(imu.t)):
         out += windower.add_imu(imu.t[i], imu.accel[i], imu.gyro[i], imu.quat[i])
     assert out == []  # no magnetometer yet
     for j in range(len(mag.t)):
         new = windower.add_mag(mag.t[j], mag.field_t[j])
-        for w in new:
-            assert mag.t[j] >= w.t_end and (j == 0 or mag.t[j - 1] < w.t_end)
+        for w in new:  # the magnetometer has to reach t_end - mag_delay_s only
+            assert mag.t[j] >= w.t_end - d and (j == 0 or mag.t[j - 1] < w.t_end - d)
         out += new
     assert len(out) >= 4
+
+
+def test_the_imu_sample_closes_a_window_not_the_next_magnetometer_one():
+    """With a 50 Hz magnetometer half a period out of phase, the window is out with the first
+    IMU sample at or after its end, although no magnetometer sample is past the end yet."""
+    windower = ImuWindower()
+    t_mag = np.round(np.arange(0.0, 3.0, 0.02) + 0.011, 6)
+    t_imu = np.round(np.arange(0.0, 3.0, 0.02), 6)
+    events = sorted([(t, 'mag') for t in t_mag] + [(t, 'imu') for t in t_imu])
+    closed_by = {}
+    for t, kind in events:
+        new = (windower.add_imu(t, [0, 0, 9.8], [0, 0, 0], [0, 0, 0, 1]) if kind == 'imu'
+               else windower.add_mag(t, [t * 1e-6, 0, 0]))
+        closed_by.update({w.t_end: (kind, t) for w in new})
+        for w in new:  # mag x rows = the field ramp at the grid times, mag_delay_s earlier
+            want = (WindowConfig().grid(w.t_end) - WindowConfig().mag_delay_s)
+            np.testing.assert_allclose(w.data[8], want, atol=1e-5)
+    assert set(closed_by) == {1.5, 2.0, 2.5}
+    assert all(kind == 'imu' and t == t_end for t_end, (kind, t) in closed_by.items())
+    with pytest.raises(ValueError, match='mag_delay_s'):
+        WindowConfig(mag_delay_s=-0.01)
 
 
 def test_interleaving_does_not_change_windows():

@@ -273,7 +273,7 @@ def test_imu_windower_node_matches_core_and_counts_bad_input(ros_env, harness, e
     finally:
         out = stop_node(proc)
     assert proc.returncode == 0, out
-    assert len(expected) == 6 and len(windows) == len(expected)
+    assert len(expected) == 5 and len(windows) == len(expected)  # 1001.5 .. 1003.5
     for msg, win in zip(windows, expected):
         assert (msg.height, msg.width, msg.encoding) == (16, 50, '32FC1')
         assert msg.header.frame_id == topics.PHONE_FRAME

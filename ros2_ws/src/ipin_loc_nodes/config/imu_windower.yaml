@@ -9,6 +9,8 @@ imu_windower:
     window_s: 1.0         # window length (s); window_s * rate_hz must be an integer (50)
     stride_s: 0.5         # window ends lie on the absolute grid k * stride_s of log time (s)
     max_gap_s: 0.2        # a window with a larger hole in either stream is skipped (s)
+    mag_delay_s: 0.05     # magnetometer rows sampled this much earlier (s): the IMU sample
+                          # after a window's end closes it, not the next magnetometer sample
     frame_id: phone       # frame of the windows
     stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale
     use_sim_time: false   # every computation uses header stamps; this only affects the clock

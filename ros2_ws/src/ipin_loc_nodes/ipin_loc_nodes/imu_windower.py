@@ -31,6 +31,8 @@ class ImuWindower(Node):
                 'window_s': 'Window length (s); window_s * rate_hz samples per window.',
                 'stride_s': 'Spacing of window ends on the absolute grid k * stride_s (s).',
                 'max_gap_s': 'A window with a larger hole in a stream is skipped (s).',
+                'mag_delay_s': 'The magnetometer rows are sampled this much earlier (s), so the '
+                               'IMU sample after a window end closes it; must match the model.',
             })
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')

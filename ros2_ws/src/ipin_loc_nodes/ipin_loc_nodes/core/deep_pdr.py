@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -169,8 +169,8 @@ def prepare_log(log: SensorLog, frame: LocalFrame, window: WindowConfig = Window
     """Windows of a training log between its first and last landmark, with labels (the
     displacement over the last window.stride_s). `sample_every_s` < stride: denser training
     windows (overlapping labels), e.g. 0.25 s doubles the training set."""
-    grid = window if sample_every_s is None else WindowConfig(
-        window.rate_hz, window.window_s, sample_every_s, window.max_gap_s)
+    grid = window if sample_every_s is None else replace(
+        window, stride_s=sample_every_s)
     windows = windows_from_streams(imu_stream(log), mag_stream(log), grid)
     t_end = np.array([w.t_end for w in windows])
     lab = window_labels(log, frame, t_end, window.stride_s, labels)

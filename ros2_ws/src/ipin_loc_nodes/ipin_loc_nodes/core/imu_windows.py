@@ -1,9 +1,12 @@
 """Fixed-rate IMU windows on an absolute time grid, built one sensor sample at a time.
 
 A window ends at t_end = k * stride_s (quantized like a header stamp) and covers
-[t_end - window_s, t_end) resampled to `rate_hz` by linear interpolation. It is emitted as soon
-as both the IMU and the magnetometer stream have a sample at or after t_end, so what comes out
-depends only on the data, never on how the two streams interleave. Rows of `ImuWindow.data`
+[t_end - window_s, t_end) resampled to `rate_hz` by linear interpolation; the magnetometer is
+resampled `mag_delay_s` earlier. It is emitted as soon as the IMU stream has a sample at or after
+t_end and the magnetometer one at or after t_end - mag_delay_s, so what comes out depends only on
+the data, never on how the two streams interleave. The delay (50 ms, 2.5 periods of a 50 Hz
+magnetometer) means the window no longer waits for the magnetometer sample after t_end, which
+comes up to one magnetometer period after the IMU sample: the IMU sample closes the window. Rows of `ImuWindow.data`
 (float32, (16, n)): acc x, y, z, |a| (m/s^2); gyro x, y, z, |g| (rad/s); mag x, y, z, |m| (uT);
 AHRS quaternion x, y, z, w (phone -> ENU).
 """
@@ -30,16 +33,20 @@ _GRID_EPS = 1e-6
 @dataclass(frozen=True)
 class WindowConfig:
     """rate_hz: resampling rate; window_s: window length; stride_s: spacing of window ends;
-    max_gap_s: a window whose data has a larger hole than this is skipped (and counted)."""
+    max_gap_s: a window whose data has a larger hole than this is skipped (and counted);
+    mag_delay_s: the magnetometer rows are sampled this much earlier than the IMU rows."""
 
     rate_hz: float = 50.0
     window_s: float = 1.0
     stride_s: float = 0.5
     max_gap_s: float = 0.2
+    mag_delay_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0 or self.window_s <= 0 or self.stride_s <= 0 or self.max_gap_s <= 0:
             raise ValueError(f'WindowConfig values must be positive: {self}')
+        if not 0.0 <= self.mag_delay_s < self.window_s:
+            raise ValueError(f'mag_delay_s must be in [0, window_s): {self}')
         if abs(self.n_samples - self.window_s * self.rate_hz) > 1e-6:
             raise ValueError(f'window_s * rate_hz must be an integer: {self}')
 
@@ -149,12 +156,12 @@ class ImuWindower:
             return []
         if self._next_k is None:
             # First window: the first one that starts after both streams have started.
-            start = max(self._imu.first_t, self._mag.first_t) + cfg.window_s
+            start = max(self._imu.first_t, self._mag.first_t + cfg.mag_delay_s) + cfg.window_s
             self._next_k = math.ceil(start / cfg.stride_s - _GRID_EPS)
         out = []
         while True:
             t_end = self._t_end(self._next_k)
-            if self._imu.last_t < t_end or self._mag.last_t < t_end:
+            if self._imu.last_t < t_end or self._mag.last_t < t_end - cfg.mag_delay_s:
                 break
             window = self._make(t_end)
             if window is None:
@@ -165,20 +172,21 @@ class ImuWindower:
             self._next_k += 1
             next_start = self._t_end(self._next_k) - cfg.window_s
             self._imu.trim_before(next_start)
-            self._mag.trim_before(next_start)
+            self._mag.trim_before(next_start - cfg.mag_delay_s)
         return out
 
     def _make(self, t_end: float) -> ImuWindow | None:
         cfg = self.config
         grid = cfg.grid(t_end)
         t_imu, v_imu = self._imu.span(grid[0], t_end)
-        t_mag, v_mag = self._mag.span(grid[0], t_end)
-        for t in (t_imu, t_mag):
-            if t[0] > grid[0] or np.max(np.diff(t), initial=0.0) > cfg.max_gap_s:
+        mag_grid = grid - cfg.mag_delay_s
+        t_mag, v_mag = self._mag.span(mag_grid[0], t_end - cfg.mag_delay_s)
+        for t, g in ((t_imu, grid), (t_mag, mag_grid)):
+            if t[0] > g[0] or np.max(np.diff(t), initial=0.0) > cfg.max_gap_s:
                 return None
         acc = _interp(grid, t_imu, v_imu[:, 0:3])
         gyro = _interp(grid, t_imu, v_imu[:, 3:6])
-        mag = _interp(grid, t_mag, v_mag)
+        mag = _interp(mag_grid, t_mag, v_mag)
         quat = _interp_quat(grid, t_imu, v_imu[:, 6:10])
         data = np.empty((N_CHANNELS, cfg.n_samples), dtype=np.float32)
         for rows, vec in ((ACC, acc), (GYRO, gyro), (MAG, mag)):
