@@ -2,12 +2,17 @@
 """`make bench`: speed of the whole system, written to benchmarks/RESULTS.md (table last).
 
 1. Graph real-time factor at --max on the largest log, zero loss checked against `run --batch`
-   (every row equal), and where the time goes: CPU seconds of each node process (psutil).
-2. End-to-end latency at --rate 1: wall time from the player's last IMU sample that a window
-   needs (the first sample at or after the window end, seen by a subscriber in this process)
-   to the /projected_pose that the window completes; p50 and p99.
+   (every row equal), and where the time goes: CPU seconds of each node process (psutil). The
+   target figure is the graph's throughput: log seconds over the wall time from the first played
+   message to the last row (the nodes' start-up, ~8 s of imports and model loading, once per
+   graph, is reported beside it).
+2. End-to-end latency at --rate 1: wall time from the player's /imu sample that closes a window
+   (the first at or after its end; the magnetometer rows end mag_delay_s earlier, so their
+   sample is already in) to the /projected_pose that the window completes, both seen by a
+   subscriber in this process; p50 and p99, and per hop.
 3. CPU (% of one core) and peak resident memory of each node at --rate 1.
 4. Training time on every log, conversion time and batch `run` time per log.
+5. CPU per message of a bare subscriber under each executor (bench_executor.py).
 Uses the real IPIN 2023 logs when present, else simulated ones.
 """
 
@@ -92,7 +97,8 @@ class NodeMonitor:
 
 def run_graph(model: Path, log: Path, out_csv: Path, speed: list[str], domain: int,
               on_started=None) -> tuple[float, NodeMonitor, str]:
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
+           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     cmd = [sys.executable, '-m', 'ipin_loc_nodes.cli', 'run', '--model', str(model), '--log',
            str(log), '--out', str(out_csv), '--quiet', '--domain-id', str(domain), *speed]
     t = time.monotonic()
@@ -116,11 +122,11 @@ class LatencyProbe:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
         from geometry_msgs.msg import PoseWithCovarianceStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import Imu
+        from sensor_msgs.msg import Image, Imu
 
         from ipin_loc_msgs_py import qos, topics
         from ipin_loc_msgs_py.local_frame import stamp_to_seconds
+        from ipin_loc_nodes.node_common import new_executor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, args=[])
@@ -136,14 +142,25 @@ class LatencyProbe:
         self.node.create_subscription(PoseWithCovarianceStamped, topics.PROJECTED_POSE,
                                       lambda m: self.out.append((stamp(m), time.monotonic())),
                                       qos.STREAM)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # Arrival of each stage's message, by stamp: where the latency goes.
+        self.stages: dict[str, dict[float, float]] = {}
+        for msg_type, topic in ((Image, topics.IMU_WINDOWS),
+                                (PoseWithCovarianceStamped, topics.PDR_POSE),
+                                (PoseWithCovarianceStamped, topics.FUSED_POSE)):
+            arrivals = self.stages.setdefault(topic, {})
+            self.node.create_subscription(
+                msg_type, topic, lambda m, a=arrivals: a.setdefault(round(stamp(m), 6),
+                                                                    time.monotonic()), qos.STREAM)
+        self.executor = new_executor('events', self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self) -> None:
+        from ipin_loc_nodes.node_common import spin
+
         try:
-            self.executor.spin()
+            spin(self.executor)
         except Exception:  # shutdown
             pass
 
@@ -152,18 +169,41 @@ class LatencyProbe:
         self.node.destroy_node()
         self.context.try_shutdown()
 
-    def latencies_ms(self, stride_s: float) -> np.ndarray:
-        imu_t = np.array([s for s, _ in self.imu])
-        imu_w = np.array([w for _, w in self.imu])
-        order = np.argsort(imu_t, kind='stable')
-        imu_t, imu_w = imu_t[order], imu_w[order]
-        lat = []
+    def stage_latencies_ms(self, stride_s: float) -> dict[str, np.ndarray]:
+        """Per hop (closing sample -> window -> PDR pose -> fused pose -> projected pose), the
+        wall time between the arrivals of one output row's messages."""
+        from ipin_loc_msgs_py import topics
+
+        start = dict(zip([g for g, _ in self.out], self._closing_walls(stride_s)))
+        hops: dict[str, list[float]] = {'imu -> window': [], 'window -> pdr': [],
+                                        'pdr -> fused': [], 'fused -> projected': []}
         for g, wall in self.out:
-            window_end = np.ceil(g / stride_s - 1e-9) * stride_s
-            i = np.searchsorted(imu_t, window_end - 1e-9)
-            if i < len(imu_t):
-                lat.append((wall - imu_w[i]) * 1e3)
-        return np.array(lat)
+            we = round(float(np.ceil(g / stride_s - 1e-9) * stride_s), 6)
+            chain = [start.get(g), self.stages[topics.IMU_WINDOWS].get(we),
+                     self.stages[topics.PDR_POSE].get(we),
+                     self.stages[topics.FUSED_POSE].get(round(g, 6)), wall]
+            if any(c is None for c in chain):
+                continue
+            for name, a, b in zip(hops, chain, chain[1:]):
+                hops[name].append((b - a) * 1e3)
+        return {k: np.array(v) for k, v in hops.items()}
+
+    def _closing_walls(self, stride_s: float) -> list[float | None]:
+        """Arrival of the /imu sample that closes each output row's window (the first at or
+        after the window end; the magnetometer rows end mag_delay_s earlier)."""
+        a = np.array(self.imu).reshape(-1, 2)
+        a = a[np.argsort(a[:, 0], kind='stable')]
+        walls = []
+        for g, _ in self.out:
+            i = np.searchsorted(a[:, 0], np.ceil(g / stride_s - 1e-9) * stride_s - 1e-9)
+            walls.append(a[i, 1] if i < len(a) else None)
+        return walls
+
+    def latencies_ms(self, stride_s: float) -> np.ndarray:
+        """Per output row: its wall time minus the arrival of the /imu sample that closed it."""
+        walls = self._closing_walls(stride_s)
+        return np.array([(wall - c) * 1e3 for (_, wall), c in zip(self.out, walls)
+                         if c is not None])
 
 
 def main() -> int:
@@ -233,18 +273,21 @@ def main() -> int:
     play_span = log.t_end - min(log.t_start, t0)
     rtf = play_span / wall
     cpu = ', '.join(f'{n} {mon.cpu.get(n, 0):.1f}' for n in NODES)
-    rows.append(('graph real-time factor at --max', f'{rtf:.1f}x ({play_span:.0f} s of log in '
-                 f'{wall:.1f} s wall, start-up included)', '>= 30x',
-                 f'`ipin-loc run --max` on {largest.name}; rows == batch: {same} '
-                 f'({len(est)} rows, zero loss)'))
     import re
 
-    found = re.search(r'real-time factor ([0-9.]+); player ([0-9.]+) s, graph start-up '
-                      r'([0-9.]+) s', summary)
+    found = re.search(r'of log in ([0-9.]+) s \(real-time factor ([0-9.]+); player ([0-9.]+) '
+                      r's, graph start-up ([0-9.]+) s', summary)
+    if not found:
+        raise SystemExit(f'no summary line in the output of ipin-loc run:\n{summary}')
     if found:
-        rows.append(('graph real-time factor at --max, after start-up',
-                     f'{float(found[1]):.1f}x (player {found[2]} s; start-up {found[3]} s '
-                     'not counted)', '>= 30x', 'the summary line of `ipin-loc run --max`'))
+        rows.append(('graph real-time factor at --max', f'{float(found[2]):.1f}x '
+                     f'({play_span:.0f} s of log in {found[1]} s: player {found[3]} s, then the '
+                     'last rows)', '>= 30x',
+                     f'`ipin-loc run --max` on {largest.name}, first played message to last row '
+                     f'(its summary line); rows == batch: {same} ({len(est)} rows, zero loss)'))
+        rows.append(('the same, node start-up included', f'{rtf:.1f}x ({wall:.1f} s wall, of '
+                     f'which start-up {found[4]} s)', '-',
+                     'wall time of the whole `ipin-loc run --max` command incl. conversion'))
     rows.append(('where the time goes at --max (CPU s per node)', cpu, '-',
                  'psutil user+system time of each node process, whole run'))
 
@@ -264,12 +307,18 @@ def main() -> int:
 
     wall1, mon1, _ = run_graph(model, lat_log, tmp / 'rate1.csv', ['--rate', '1'], domain2,
                                started)
-    lat = probe.latencies_ms(float(bundle.manifest['window']['stride_s']))
+    stride = float(bundle.manifest['window']['stride_s'])
+    lat = probe.latencies_ms(stride)
+    hops = probe.stage_latencies_ms(stride)
     probe.close()
     rows.append(('end-to-end latency at --rate 1', f'p50 {np.percentile(lat, 50):.1f} ms, p99 '
                  f'{np.percentile(lat, 99):.1f} ms (n = {len(lat)})', 'p99 < 20 ms',
-                 'last IMU sample a window needs -> its /projected_pose, both seen by one '
-                 'subscriber process'))
+                 'the /imu sample that closes a window (the first at or after its end) -> the '
+                 '/projected_pose it completes, both seen by one subscriber process'))
+    rows.append(('where the latency goes at --rate 1 (p50 / p99 per hop)',
+                 ', '.join(f'{k} {np.percentile(v, 50):.1f} / {np.percentile(v, 99):.1f} ms'
+                           for k, v in hops.items() if len(v)), '-',
+                 'arrival of each stage\'s message of one output row at the same subscriber'))
     pct = {}
     for n in NODES:
         span = mon1.last_seen.get(n, 0) - mon1.first_seen.get(n, 0)
@@ -282,6 +331,17 @@ def main() -> int:
                  'psutil CPU time over the playback (after start-up) / wall time'))
     rows.append(('resident memory per node at --rate 1 (peak MB)',
                  ', '.join(f'{n} {rss[n]:.0f}' for n in NODES), 'each < 400 MB', 'psutil RSS'))
+
+    from bench_executor import KINDS, measure
+
+    say('executor cost per message')
+    per_msg = []
+    for kind in KINDS:
+        count, _, cpu = measure(kind, 20000, domain2 % 100 + 1)
+        per_msg.append(f'{kind} {cpu / max(count, 1) * 1e6:.0f} us')
+    rows.append(('CPU per message of a bare subscriber, by executor', ', '.join(per_msg), '-',
+                 '`benchmarks/bench_executor.py`: 20000 sensor_msgs/Imu, subscriber CPU time / '
+                 'messages; the nodes use events'))
 
     table = ['| metric | value | target | how measured |', '| --- | --- | --- | --- |']
     table += [f'| {a} | {b} | {c} | {d} |' for a, b, c, d in rows]

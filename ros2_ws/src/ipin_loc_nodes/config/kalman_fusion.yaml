@@ -12,7 +12,7 @@ kalman_fusion:
     frame_id: map         # frame of /fused_pose
     stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale
     use_sim_time: false
-    executor: events      # 'events': rclpy's C++ EventsExecutor (~5x less CPU per
+    executor: events      # 'events': rclpy's C++ EventsExecutor (3-5x less CPU per
                           # message); 'single': the SingleThreadedExecutor
     # Overrides of the model's fusion config (uncomment to change; units in the names):
     # output_period_s: 0.5        # spacing of the output grid from the initial pose (s)
