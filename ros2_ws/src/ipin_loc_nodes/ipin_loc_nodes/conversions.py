@@ -21,7 +21,8 @@ from std_msgs.msg import Header
 from ipin_loc_msgs_py import MessageError, WifiScan
 from ipin_loc_msgs_py.local_frame import seconds_to_stamp, stamp_to_seconds
 
-from ipin_loc_nodes.core.transport import floor_of_z, floor_prob_to_z_var, z_var_to_floor_prob
+from ipin_loc_nodes.core.transport import (floor_of_z, floor_prob_to_z_var, own_floor_probability,
+                                           z_var_to_floor_prob)
 
 UNKNOWN_VAR = 1e6  # variance of a pose dimension the stage does not estimate (m^2 or rad^2)
 WINDOW_ENCODING = '32FC1'
@@ -173,12 +174,6 @@ def odom_from_msg(msg: PoseWithCovarianceStamped):
     return OdomEvent(t=t, x=x, y=y, cov=cov2)
 
 
-def floor_probability(fix) -> float:
-    """P(the fix's floor): WifiFix.floor_prob is a dict floor -> probability (or a number)."""
-    p = getattr(fix, 'floor_prob', 1.0)
-    return float(p.get(int(fix.floor), 1.0)) if isinstance(p, dict) else float(p)
-
-
 def wifi_fix_to_msg(fix, frame_id: str, floors) -> PoseWithCovarianceStamped:
     """WifiFix -> pose in `map`, z = floors.z_of(floor); invalid -> covariance[0] = -1.
 
@@ -188,7 +183,7 @@ def wifi_fix_to_msg(fix, frame_id: str, floors) -> PoseWithCovarianceStamped:
     valid = bool(fix.valid)
     x, y = (fix.x, fix.y) if valid else (0.0, 0.0)
     floor = int(fix.floor) if valid else 0
-    z_var = (floor_prob_to_z_var(floor_probability(fix), floors.floor_height_m) if valid
+    z_var = (floor_prob_to_z_var(own_floor_probability(fix), floors.floor_height_m) if valid
              else UNKNOWN_VAR)
     cov2 = np.asarray(fix.cov, dtype=float) if valid else np.zeros((2, 2))
     msg = _pose_msg(fix.t, frame_id, x, y, floors.z_of(floor), cov2, z_var)

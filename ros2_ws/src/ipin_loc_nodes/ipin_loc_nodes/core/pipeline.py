@@ -21,10 +21,10 @@ from ipin_loc_nodes.core.imu_windows import ImuWindow, WindowConfig, windows_fro
 from ipin_loc_nodes.core.kalman_fusion import (FusedPose, FusionConfig, KalmanFusion,
                                                OdomEvent, WifiEvent, fuse_events, pressure_event)
 from ipin_loc_nodes.core.landmarks import landmarks_of
-from ipin_loc_nodes.core.model_bundle import Bundle, BundleError
+from ipin_loc_nodes.core.model_bundle import Bundle, BundleError, Component
 from ipin_loc_nodes.core.projection import PathProjector
 from ipin_loc_nodes.core.sensor_streams import imu_stream, mag_stream, pressure_stream
-from ipin_loc_nodes.core.transport import floor_of_z, floor_prob_round_trip
+from ipin_loc_nodes.core.transport import floor_of_z, floor_prob_round_trip, own_floor_probability
 from ipin_loc_nodes.core.wifi_features import WifiFix
 
 PDR_KINDS = ('deep', 'classic')
@@ -127,11 +127,9 @@ def wifi_factory(bundle: Bundle, kind: str = 'vae') -> Callable[[], Callable]:
     raise ValueError(f'unknown WiFi kind {kind!r} (choose from {WIFI_KINDS})')
 
 
-def knn_component(locator) -> 'Component':
+def knn_component(locator) -> Component:
     """A fitted KnnLocator as a bundle component (fingerprints as tensors)."""
     import torch
-
-    from ipin_loc_nodes.core.model_bundle import Component
 
     state = {'fingerprints_dbm': torch.from_numpy(np.asarray(locator.fingerprints, np.float64)),
              'xy': torch.from_numpy(np.asarray(locator.xy, np.float64)),
@@ -188,11 +186,9 @@ def wifi_event(fix: WifiFix, fusion: FusionConfig) -> WifiEvent:
         return WifiEvent(t, float('nan'), float('nan'), np.full((2, 2), np.nan), 0, False, 0.0)
     floor_cfg = fusion.floor
     z = floor_cfg.z_of(int(fix.floor))
-    p = float(fix.floor_prob.get(int(fix.floor), 1.0)) if isinstance(fix.floor_prob, dict) \
-        else float(fix.floor_prob)
     return WifiEvent(t, float(fix.x), float(fix.y), np.asarray(fix.cov, float),
                      floor_of_z(z, floor_cfg), True,
-                     floor_prob_round_trip(p, floor_cfg.floor_height_m))
+                     floor_prob_round_trip(own_floor_probability(fix), floor_cfg.floor_height_m))
 
 
 def run_batch(loc: Localizer, log: SensorLog) -> BatchResult:

@@ -15,7 +15,14 @@ from ipin_loc_msgs_py.local_frame import quantize_seconds
 from ipin_loc_nodes.core.floor import FloorConfig
 
 __all__ = ['quantize_seconds', 'floor_prob_to_z_var', 'z_var_to_floor_prob', 'floor_of_z',
-           'floor_prob_round_trip']
+           'floor_prob_round_trip', 'own_floor_probability']
+
+
+def own_floor_probability(fix) -> float:
+    """P(the fix's own floor), the number a /wifi/pose carries: WifiFix.floor_prob is a dict
+    floor -> probability (a floor missing from it counts as sure) or a number."""
+    p = getattr(fix, 'floor_prob', 1.0)
+    return float(p.get(int(fix.floor), 1.0)) if isinstance(p, dict) else float(p)
 
 
 def floor_prob_to_z_var(p: float, floor_height_m: float) -> float:
