@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import random
 import subprocess
 import sys
@@ -114,8 +113,14 @@ def run_graph(model: Path, log: Path, out_csv: Path, speed: list[str], domain: i
     return time.monotonic() - t, mon, out
 
 
+def window_end(t: float, stride_s: float) -> float:
+    """End of the window that completes the output row at t: the first grid point >= t."""
+    return float(np.ceil(t / stride_s - 1e-9) * stride_s)
+
+
 class LatencyProbe:
-    """Subscribes /imu and /projected_pose on the graph's domain and times both arrivals."""
+    """Subscribes /imu, every stage's output and /projected_pose on the graph's domain and
+    times their arrivals."""
 
     def __init__(self, domain: int) -> None:
         os.environ['ROS_DOMAIN_ID'] = str(domain)
@@ -126,7 +131,7 @@ class LatencyProbe:
 
         from ipin_loc_msgs_py import qos, topics
         from ipin_loc_msgs_py.local_frame import stamp_to_seconds
-        from ipin_loc_nodes.node_common import new_executor
+        from ipin_loc_nodes.node_common import new_executor, spin
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, args=[])
@@ -153,16 +158,8 @@ class LatencyProbe:
                                                                     time.monotonic()), qos.STREAM)
         self.executor = new_executor('events', self.context)
         self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread = threading.Thread(target=spin, args=(self.executor,), daemon=True)
         self.thread.start()
-
-    def _spin(self) -> None:
-        from ipin_loc_nodes.node_common import spin
-
-        try:
-            spin(self.executor)
-        except Exception:  # shutdown
-            pass
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
@@ -178,7 +175,7 @@ class LatencyProbe:
         hops: dict[str, list[float]] = {'imu -> window': [], 'window -> pdr': [],
                                         'pdr -> fused': [], 'fused -> projected': []}
         for g, wall in self.out:
-            we = round(float(np.ceil(g / stride_s - 1e-9) * stride_s), 6)
+            we = round(window_end(g, stride_s), 6)
             chain = [start.get(g), self.stages[topics.IMU_WINDOWS].get(we),
                      self.stages[topics.PDR_POSE].get(we),
                      self.stages[topics.FUSED_POSE].get(round(g, 6)), wall]
@@ -195,7 +192,7 @@ class LatencyProbe:
         a = a[np.argsort(a[:, 0], kind='stable')]
         walls = []
         for g, _ in self.out:
-            i = np.searchsorted(a[:, 0], np.ceil(g / stride_s - 1e-9) * stride_s - 1e-9)
+            i = np.searchsorted(a[:, 0], window_end(g, stride_s) - 1e-9)
             walls.append(a[i, 1] if i < len(a) else None)
         return walls
 

@@ -286,9 +286,16 @@ def make_executor(node: Node):
 
 
 def spin(executor) -> None:
-    """Serve callbacks until the executor's context shuts down (Ctrl-C, SIGTERM, shutdown())."""
-    while executor.context.ok():
-        executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
+    """Serve callbacks until the executor's context shuts down (Ctrl-C, SIGTERM, shutdown());
+    what spin_once raises because the context went down under it ends the loop quietly."""
+    try:
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
+    except ExternalShutdownException:
+        pass
+    except Exception:
+        if executor.context.ok():  # a real error, not the shutdown
+            raise
 
 
 def _node_name(node_cls: type) -> str:

@@ -116,14 +116,13 @@ def run_streaming(args, bundle) -> StreamResult:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.executors import ExternalShutdownException
     from std_msgs.msg import Header
 
     from ipin_loc_msgs_py import qos
     from ipin_loc_nodes import conversions
     from ipin_loc_nodes.core.estimates import Estimates, write_est_csv
     from ipin_loc_nodes.graph import Graph
-    from ipin_loc_nodes.node_common import diagnostic_values, new_executor
+    from ipin_loc_nodes.node_common import diagnostic_values, new_executor, spin
     from ipin_loc_nodes.player import PlayError, PlayOptions, play
 
     from ipin_loc_nodes.core.pipeline import fusion_config_of
@@ -172,8 +171,7 @@ def run_streaming(args, bundle) -> StreamResult:
     end_pub = node.create_publisher(Header, topics.END_OF_LOG, qos.LATCHED)
     executor = new_executor('events', context)
     executor.add_node(node)
-    spinner = threading.Thread(target=_spin, args=(executor, ExternalShutdownException),
-                               daemon=True)
+    spinner = threading.Thread(target=spin, args=(executor,), daemon=True)
     spinner.start()
     deadline = wall0 + (args.timeout if args.timeout else 1e9)
     stop = threading.Event()
@@ -271,18 +269,6 @@ def run_streaming(args, bundle) -> StreamResult:
     return StreamResult(out=args.out, rows=len(rows), log_s=stats.log_duration_s, wall_s=wall,
                         play_wall_s=play_wall, start_wall_s=start_wall, domain_id=domain_id,
                         recorded=recorder.counts if recorder else {})
-
-
-def _spin(executor, shutdown_exc) -> None:
-    from ipin_loc_nodes.node_common import spin
-
-    try:
-        spin(executor)
-    except shutdown_exc:
-        pass
-    except Exception:
-        if executor.context.ok():  # not the context going down during spin_once
-            raise
 
 
 def _watch(graph, stop: threading.Event) -> None:
