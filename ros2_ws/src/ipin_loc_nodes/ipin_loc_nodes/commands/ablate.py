@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -33,15 +34,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ipin_loc_nodes.core.ablation import format_rows, rows_json, run_ablation
-    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs
+    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs, split_logs
 
     data = Path(args.data)
     if not data.is_dir():
         print(f'ipin-loc ablate: {data}: no such folder of logs', file=sys.stderr)
         return 2
-    paths = find_logs([data])
-    train = load_logs([p for p in paths if args.val_pattern not in p.name])
-    val = load_logs([p for p in paths if args.val_pattern in p.name])
+    train_paths, val_paths = split_logs(find_logs([data]), args.val_pattern)
+    train, val = load_logs(train_paths), load_logs(val_paths)
     print(f'[ablate] {len(train)} training logs, {len(val)} validation logs '
           f'({sum(len(v.posi) - 1 for v in val)} scored landmarks)')
     started = time.perf_counter()
@@ -49,8 +49,7 @@ def run(args: argparse.Namespace) -> int:
                               TrainConfig(pdr_epochs=args.epochs, seed=args.seed))
     minutes = (time.perf_counter() - started) / 60
     table = format_rows(rows)
-    machine = f'{platform.machine()}, {__import__("os").cpu_count()} cores, Python ' \
-              f'{platform.python_version()}'
+    machine = f'{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}'
     footer = (f'\nValidation: {len(val)} logs matching {args.val_pattern!r}; pooled IPIN metric '
               f'(15 m per floor). Made by `ipin-loc ablate --data {args.data}` in '
               f'{minutes:.1f} min on {machine}, {time.strftime("%Y-%m-%d")}.\n')

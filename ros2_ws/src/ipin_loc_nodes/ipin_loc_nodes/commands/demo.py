@@ -39,14 +39,14 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ipin_loc_nodes.core.estimates import read_est_csv
-    from ipin_loc_nodes.core.evaluation import pooled, stage_errors, stage_tracks
+    from ipin_loc_nodes.core.evaluation import plot_stages, pooled, stage_errors
     from ipin_loc_nodes.core.getsensordata import parse_logfile
     from ipin_loc_nodes.core.landmarks import landmarks_of
     from ipin_loc_nodes.core.metrics import ErrorStats, estimate_at, ipin_errors
     from ipin_loc_nodes.core.model_bundle import load_bundle
     from ipin_loc_nodes.core.pipeline import Localizer, run_batch
-    from ipin_loc_nodes.core.plotting import Track, plot_trajectory
-    from ipin_loc_nodes.core.training import TrainConfig, find_logs, load_logs, train_bundle
+    from ipin_loc_nodes.core.training import (TrainConfig, find_logs, load_logs, split_logs,
+                                              train_bundle)
 
     started = time.perf_counter()
     out = Path(args.out)
@@ -54,9 +54,7 @@ def run(args: argparse.Namespace) -> int:
     total = 5
     if args.data:
         _step(1, total, f'logs from {args.data}')
-        paths = find_logs([args.data])
-        train_paths = [p for p in paths if args.val_pattern not in p.name]
-        test_paths = [p for p in paths if args.val_pattern in p.name]
+        train_paths, test_paths = split_logs(find_logs([args.data]), args.val_pattern)
     else:
         from ipin_loc_nodes.core.simulator import simulate
 
@@ -108,10 +106,7 @@ def run(args: argparse.Namespace) -> int:
         if len(est) != len(res.estimates):
             print(f'  {p.name}: graph wrote {len(est)} rows, batch {len(res.estimates)}')
         per_log.append(errs)
-        tracks, wifi = stage_tracks(res)
-        p75 = {k: float(np.percentile(v, 75)) for k, v in errs.items()}
-        plot_trajectory(png_dir / f'{p.stem}.png', p.stem,
-                                    Track(lm.t, lm.xy, lm.floor), tracks, wifi, p75)
+        plot_stages(png_dir / f'{p.stem}.png', p.stem, full, res, errs, loc.frame)
 
     _step(5, total, 'results')
     stats = pooled(per_log)

@@ -1,6 +1,6 @@
 """The ablation of the paper's Table 1 on a train / validation split of logs.
 
-Trains the base configuration (CNN, raw windows, step-following pseudo labels, WiFi VAE) once,
+Trains the base configuration (BiLSTM, raw windows, step-following pseudo labels, WiFi VAE) once,
 retrains only the deep PDR for each PDR variant, runs every configuration through the batch
 pipeline on every validation log, and pools the IPIN errors per row.
 """
@@ -13,15 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
-from ipin_loc_nodes.core.evaluation import pooled, stage_errors, stage_tracks
+from ipin_loc_nodes.core.evaluation import plot_stages, pooled, stage_errors
 from ipin_loc_nodes.core.getsensordata import SensorLog
-from ipin_loc_nodes.core.landmarks import landmarks_of
 from ipin_loc_nodes.core.metrics import ErrorStats
-from ipin_loc_nodes.core.model_bundle import Component, load_bundle, save_bundle
+from ipin_loc_nodes.core.model_bundle import Bundle, Component, load_bundle, save_bundle
 from ipin_loc_nodes.core.pipeline import Localizer, run_batch
-from ipin_loc_nodes.core.plotting import Track, plot_trajectory
 from ipin_loc_nodes.core.training import TrainConfig, train_bundle
 
 
@@ -50,11 +46,10 @@ class Row:
     stats: ErrorStats
 
 
-def _variant_bundle(base_dir: Path, out_dir: Path, train_logs: list[SensorLog], v: Variant,
+def _variant_bundle(base: Bundle, out_dir: Path, train_logs: list[SensorLog], v: Variant,
                     config: TrainConfig, progress) -> Path:
     from ipin_loc_nodes.core.deep_pdr import PdrTrainConfig, train_pdr
 
-    base = load_bundle(base_dir)
     progress(f'[ablate] training deep PDR variant: {v.name}')
     model = train_pdr(train_logs, base.frame,
                       PdrTrainConfig(arch=v.arch, input=v.input, labels=v.labels,
@@ -133,14 +128,11 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
 
     pngs = out / 'trajectories'
     for log, res, errs in zip(val_logs, results, per_log):
-        tracks, wifi = stage_tracks(res)
-        lm = landmarks_of(log, base.frame)
-        p75 = {k: float(np.percentile(v, 75)) for k, v in errs.items()}
-        plot_trajectory(pngs / f'{Path(log.path).stem}.png', Path(log.path).stem,
-                        Track(lm.t, lm.xy, lm.floor), tracks, wifi, p75)
+        stem = Path(log.path).stem
+        plot_stages(pngs / f'{stem}.png', stem, log, res, errs, base.frame)
 
     for v in VARIANTS:
-        vdir = _variant_bundle(base_dir, out / f'model_{v.arch}_{v.input}_{v.labels}',
+        vdir = _variant_bundle(base, out / f'model_{v.arch}_{v.input}_{v.labels}',
                                train_logs, v, config, progress)
         stats, _, _ = _evaluate(Localizer.from_bundle(load_bundle(vdir), 'deep', 'vae'),
                                 val_logs)

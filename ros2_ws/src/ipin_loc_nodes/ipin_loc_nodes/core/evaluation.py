@@ -13,7 +13,7 @@ import numpy as np
 from ipin_loc_nodes.core.landmarks import landmarks_of
 from ipin_loc_nodes.core.metrics import ErrorStats, estimate_at, ipin_errors
 from ipin_loc_nodes.core.pipeline import BatchResult
-from ipin_loc_nodes.core.plotting import Track, WifiFixes
+from ipin_loc_nodes.core.plotting import Track, WifiFixes, plot_trajectory
 
 STAGES = ('pdr', 'wifi', 'kf', 'projected')
 
@@ -71,3 +71,13 @@ def stage_errors(res: BatchResult, full_log, frame) -> dict[str, np.ndarray]:
 def pooled(per_log: list[dict[str, np.ndarray]]) -> dict[str, ErrorStats]:
     names = [s for s in STAGES if any(s in d for d in per_log)]
     return {s: ErrorStats.of(np.concatenate([d[s] for d in per_log if s in d])) for s in names}
+
+
+def plot_stages(path, title: str, full_log, res: BatchResult,
+                errors: dict[str, np.ndarray], frame):
+    """Trajectory PNG of a batch result: the landmarks of `full_log`, every stage's track, the
+    WiFi fixes, and each stage's p75 from `errors` in the legend. Returns the path."""
+    tracks, wifi = stage_tracks(res)
+    lm = landmarks_of(full_log, frame)
+    p75 = {k: float(np.percentile(v, 75)) for k, v in errors.items()}
+    return plot_trajectory(path, title, Track(lm.t, lm.xy, lm.floor), tracks, wifi, p75)

@@ -53,6 +53,13 @@ def find_logs(paths: list[str | Path]) -> list[Path]:
     return unique
 
 
+def split_logs(paths: list[Path], val_pattern: str) -> tuple[list[Path], list[Path]]:
+    """(training, validation) logs: validation are those whose file name contains the pattern
+    (repetition03 for the IPIN 2023 split of ../shared/data/ipin2023/README.md)."""
+    return ([p for p in paths if val_pattern not in p.name],
+            [p for p in paths if val_pattern in p.name])
+
+
 def load_logs(paths: list[Path], progress: Callable[[str], None] = print) -> list[SensorLog]:
     logs = []
     for p in paths:
