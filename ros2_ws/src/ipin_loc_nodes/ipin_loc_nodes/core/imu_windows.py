@@ -6,9 +6,9 @@ resampled `mag_delay_s` earlier. It is emitted as soon as the IMU stream has a s
 t_end and the magnetometer one at or after t_end - mag_delay_s, so what comes out depends only on
 the data, never on how the two streams interleave. The delay (50 ms, 2.5 periods of a 50 Hz
 magnetometer) means the window no longer waits for the magnetometer sample after t_end, which
-comes up to one magnetometer period after the IMU sample: the IMU sample closes the window. Rows of `ImuWindow.data`
-(float32, (16, n)): acc x, y, z, |a| (m/s^2); gyro x, y, z, |g| (rad/s); mag x, y, z, |m| (uT);
-AHRS quaternion x, y, z, w (phone -> ENU).
+comes up to one magnetometer period after the IMU sample: the IMU sample closes the window.
+Rows of `ImuWindow.data` (float32, (16, n)): acc x, y, z, |a| (m/s^2); gyro x, y, z, |g|
+(rad/s); mag x, y, z, |m| (uT); AHRS quaternion x, y, z, w (phone -> ENU).
 """
 
 from __future__ import annotations
