@@ -148,10 +148,12 @@ def test_fusion_goes_on_without_a_killed_wifi_locator_and_resumes(ros_env, sim_d
     convert(_test_log(sim_dir), mcap, datum=load_bundle(tiny_bundle).frame)
     log_lines = []
     graph = Graph(tiny_bundle, env=ros_env, out=_Lines(log_lines),
-                  # path constraint off: it bounds the covariance, and this test is about
-                  # dead reckoning alone while WiFi is gone
+                  # dead reckoning alone while WiFi is gone, in the position-only filter: the
+                  # path constraint bounds the covariance, and the heading-bias state (an EKF)
+                  # moves variance between x and y as the walk turns, so per axis it may shrink
                   overrides={'kalman_fusion': {'lag': 1.0, 'stale_after_s': 2.0,
-                                               'path_sigma_m': 0.0}})
+                                               'path_sigma_m': 0.0,
+                                               'heading_bias_sigma_deg': 0.0}})
     harness = Harness()
     harness.watch_diagnostics()
     fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
@@ -177,8 +179,10 @@ def test_fusion_goes_on_without_a_killed_wifi_locator_and_resumes(ros_env, sim_d
                  'stale /wifi/pose in diagnostics')
         n_killed, wifi_at_kill = len(fused), wifi_received()
         wait_for(lambda: len(fused) > n_killed + 20, 30, 'fused poses without WiFi')
-        outage = [p.pose.covariance[0] for p in fused[n_killed:]]
-        assert outage[-1] > outage[0], 'covariance must grow on PDR alone'
+        outage = np.array([[p.pose.covariance[0], p.pose.covariance[7]]
+                           for p in fused[n_killed:]])
+        assert np.all(np.diff(outage, axis=0) >= 0), 'covariance must not shrink on PDR alone'
+        assert np.all(outage[-1] > outage[0]), 'covariance must grow on PDR alone'
         assert wifi_received() == wifi_at_kill
         assert 'scan' in harness.diagnostics[fusion]['went on without']
         assert harness.diagnostics[fusion]['_level'] == 1  # WARN
