@@ -105,3 +105,20 @@ def tiny_bundle(sim_dir, tmp_path_factory) -> Path:
     return train_bundle(logs, out,
                         TrainConfig(pdr_arch='cnn', pdr_epochs=4, wifi_max_epochs=80),
                         progress=lambda _m: None)
+
+
+@pytest.fixture(scope='session')
+def other_building_log(sim_dir, tmp_path_factory) -> Path:
+    """sim_dir's test log with every landmark moved 0.05 degree north (5.6 km): a log of
+    another building than any model trained on sim_dir."""
+    src = sim_dir / 'sim_test_01.txt'
+    lines = []
+    for line in src.read_text(encoding='utf-8').splitlines():
+        if line.startswith('POSI;'):
+            f = line.split(';')
+            f[3] = f'{float(f[3]) + 0.05:.12f}'
+            line = ';'.join(f)
+        lines.append(line)
+    out = tmp_path_factory.mktemp('elsewhere') / 'sim_test_elsewhere.txt'
+    out.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    return out

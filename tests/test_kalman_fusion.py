@@ -12,8 +12,9 @@ from ipin_loc_msgs_py.local_frame import quantize_seconds
 
 from ipin_loc_nodes.core.floor import FloorConfig
 from ipin_loc_nodes.core.kalman_fusion import (EVENT_ORDER, FusionConfig, KalmanFusion,
-                                               OdomEvent, PressureEvent, WifiEvent, fuse_events,
-                                               pressure_event, sort_events)
+                                               OdomEvent, OutsideModelError, PressureEvent,
+                                               WifiEvent, fuse_events, pressure_event,
+                                               sort_events)
 
 WIFI_COV = np.eye(2) * 9.0  # 3 m fixes
 ODOM_DT = 0.5
@@ -287,6 +288,24 @@ def test_path_constraint_pulls_a_drifting_track_onto_the_paths():
     assert fusion.counters['path_updates'] == len(held)
     off = KalmanFusion(FusionConfig(path_sigma_m=0.0), t0, 0.0, 0.0, 0, paths=paths)
     assert fuse_events(off, odom)[-1].y == pytest.approx(free[-1].y)
+
+
+def test_a_start_far_from_every_training_position_is_refused():
+    """A log of another building than the model: the filter refuses to start, naming the
+    distance and the setting; 0 turns the check off; without paths there is nothing to check."""
+    from ipin_loc_nodes.core.projection import PathProjector
+
+    paths = PathProjector({0: np.column_stack([np.arange(0.0, 60.0, 0.5), np.zeros(120)]),
+                           1: np.array([[0.0, 40.0]])})
+    KalmanFusion(FusionConfig(), 0.0, 30.0, 499.0, 0, paths=paths)  # 459 m from floor 1's point
+    with pytest.raises(OutsideModelError, match=r'is 501 m from .*max_start_distance_m = 500 m'):
+        KalmanFusion(FusionConfig(), 0.0, 0.0, 541.0, 0, paths=paths)
+    with pytest.raises(OutsideModelError, match=r'\(912000\.0, 0\.0\) m is 911\.9 km from'):
+        KalmanFusion(FusionConfig(), 0.0, 912_000.0, 0.0, 1, paths=paths)
+    KalmanFusion(FusionConfig(max_start_distance_m=0.0), 0.0, 912_000.0, 0.0, 1, paths=paths)
+    KalmanFusion(FusionConfig(), 0.0, 912_000.0, 0.0, 1)
+    with pytest.raises(ValueError, match='max_start_distance_m must be >= 0'):
+        FusionConfig(max_start_distance_m=-1.0)
 
 
 def test_heading_bias_state_learns_a_constant_pdr_heading_error():

@@ -525,6 +525,59 @@ def test_kalman_fusion_node_does_not_wait_for_the_next_barometer_sample(ros_env,
     assert [_stamp(m) for m in fused] == [10.0, 10.5, 11.0, 11.5, 12.0, 12.5]
 
 
+def test_kalman_fusion_node_refuses_a_start_in_another_building(ros_env, harness, tiny_bundle):
+    """An /initialpose 6 km from the model's paths: ERROR on /diagnostics with the reason, no
+    pose out; a later /initialpose in the building starts the filter and clears the error."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from ipin_loc_msgs_py import qos
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.core.deep_pdr import OdomPose
+
+    harness.watch_diagnostics()
+    fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
+    odom_pub = harness.publisher(PoseWithCovarianceStamped, topics.PDR_POSE)
+    init_pub = harness.publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE, qos.LATCHED)
+    name = 'ipin_loc/kalman_fusion'
+
+    def initial_pose(t, y):
+        msg = PoseWithCovarianceStamped(header=conversions.header(t, 'map'))
+        msg.pose.pose.position.y = y
+        init_pub.publish(msg)
+
+    def walk(t_from):
+        for t in np.arange(t_from, t_from + 3.01, 0.5):
+            pose = OdomPose(t=float(t), x=float(t - t_from), y=0.0, yaw=0.0, cov=np.eye(2) * 0.01)
+            odom_pub.publish(conversions.odom_to_msg(pose, 'odom'))
+
+    proc = start_node('kalman_fusion', ros_env, tiny_bundle, lag=0.5)
+    try:
+        _wait_matched(harness, [odom_pub, init_pub], topics.FUSED_POSE)
+        initial_pose(10.0, 6000.0)
+        wait_for(lambda: harness.diagnostics.get(name, {}).get('error'), 10, 'the error')
+        refused = dict(harness.diagnostics[name])
+        walk(10.0)
+        time.sleep(1.5)  # lag 0.5 s: any pose would be out by now
+        n_refused = len(fused)
+        initial_pose(20.0, 0.0)
+        walk(20.0)
+        wait_for(lambda: len(fused) >= 6, 10, 'poses after a good initial pose')
+        wait_for(lambda: not harness.diagnostics[name].get('error'), 10, 'the error cleared')
+        cleared = dict(harness.diagnostics[name])
+    finally:
+        out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert refused['_level'] == 2  # ERROR
+    assert 'km from the nearest training position' in refused['error']
+    assert refused['_message'] == refused['error']
+    assert refused['initialised'] == 'False'
+    assert n_refused == 0
+    assert cleared['_level'] < 2 and 'error' not in cleared  # OK, or WARN if an input is stale
+    assert cleared['initialised'] == 'True'
+    assert min(_stamp(m) for m in fused) >= 20.0
+    assert 'initial pose refused' in out and 'another building' in out
+
+
 def test_projection_node_lands_on_a_training_path(ros_env, harness, tiny_bundle):
     from geometry_msgs.msg import PoseWithCovarianceStamped
 

@@ -43,6 +43,15 @@ def test_other_floor_and_far_points_pass_through():
     assert (pose.t, pose.x, pose.y, pose.floor) == (4.0, 3.0, 0.0, 0)
 
 
+def test_distance_to_paths_is_to_the_nearest_position_of_any_floor():
+    projector = PathProjector({0: line(0.0, 10.0, 0.0, 1.0), 2: line(0.0, 10.0, 30.0, 1.0)})
+    assert projector.distance_to_paths(5.0, 4.0) == pytest.approx(4.0)
+    assert projector.distance_to_paths(5.0, 27.0) == pytest.approx(3.0)  # floor 2's path
+    assert projector.distance_to_paths(13.0, 4.0) == pytest.approx(5.0)  # past the end (10, 0)
+    assert projector.distance_to_paths(0.0, 0.0) == 0.0
+    assert PathProjector({}).distance_to_paths(0.0, 0.0) == float('inf')
+
+
 def test_save_and_load_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     projector = PathProjector({0: rng.normal(size=(20, 2)), -2: rng.normal(size=(7, 2))},

@@ -30,3 +30,6 @@ kalman_fusion:
                                   # pose need not wait for the next sample; 0: no delay
     # path_sigma_m: 3.0           # path constraint: the projection of the state onto the
                                   # training paths updates the filter with this std (m); 0: off
+    # max_start_distance_m: 500.0 # an /initialpose farther than this from every training
+                                  # position is refused (ERROR on /diagnostics): a log of
+                                  # another building than the model; 0: no check

@@ -4,7 +4,8 @@ Callbacks only decode and enqueue; a reorder buffer (reorder_buffer.ReorderBuffe
 events to core.kalman_fusion.KalmanFusion in header-stamp order, ties in EVENT_ORDER, so the
 output is the one the batch path computes, whatever the replay rate. The raw /wifi scans only
 announce which fixes are pending; its subscription is created first, so that a scan is seen
-before the poses stamped after it. Nothing is published before an /initialpose. A stamp on
+before the poses stamped after it. Nothing is published before an /initialpose, nor after one
+far from every training position of the model (level ERROR on /diagnostics). A stamp on
 /end_of_log is the last event (after everything at or before it): once it is released every
 output is out, and /diagnostics says so at once ('end of log' and the published count), which is
 how `ipin-loc run` knows it has every row. Like the batch path, the filter is not flushed: the
@@ -92,10 +93,19 @@ class KalmanFusion(Node):
             return self.diag.drop('initial_pose_malformed', str(exc))
         if self.t0 == t0:
             return
+        try:
+            fusion = kalman_fusion.KalmanFusion(self.config, t0, x0, y0, floor0,
+                                                paths=self.make_paths())
+        except kalman_fusion.OutsideModelError as exc:  # nothing it estimated would be right
+            if self.diag.error != str(exc):
+                self.get_logger().error(f'initial pose refused: {exc}')
+            self.diag.error = str(exc)
+            self.diag.publish()
+            return
         self.get_logger().info(f'initial pose t={t0:.3f} ({x0:.2f}, {y0:.2f}) floor {floor0}')
+        self.diag.error = ''
         self.t0 = t0
-        self.filter = kalman_fusion.KalmanFusion(self.config, t0, x0, y0, floor0,
-                                                 paths=self.make_paths())
+        self.filter = fusion
         self.release()
 
     def on_odom(self, msg: PoseWithCovarianceStamped) -> None:

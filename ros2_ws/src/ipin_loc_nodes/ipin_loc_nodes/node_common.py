@@ -139,7 +139,9 @@ class NodeDiagnostics:
 
     received/published per topic, dropped per reason, and for every input: the last header stamp
     (log time) and the wall-clock silence since its last message; an input silent for more than
-    `stale_after_s` while the node has seen data is reported stale (level WARN).
+    `stale_after_s` while the node has seen data is reported stale (level WARN). A node that
+    cannot do its job with the input it has (`error`, e.g. a start pose the model does not
+    cover) reports level ERROR with that reason as the message, under the key 'error'.
     """
 
     def __init__(self, node: Node, inputs: Iterable[str], stale_after_s: float = 5.0) -> None:
@@ -152,6 +154,7 @@ class NodeDiagnostics:
         self.last_stamp: dict[str, float] = {}
         self.last_rx: dict[str, float] = {}
         self.extra: dict[str, Callable[[], object]] = {}
+        self.error = ''
         self._publishers: dict[str, object] = {}
         self._warned_at: dict[str, float] = {}
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
@@ -208,6 +211,9 @@ class NodeDiagnostics:
         level = DiagnosticStatus.WARN if stale else DiagnosticStatus.OK
         message = f'stale input: {", ".join(stale)}' if stale else 'ok'
         values.append(KeyValue(key='stale', value=','.join(stale)))
+        if self.error:
+            level, message = DiagnosticStatus.ERROR, self.error
+            values.append(KeyValue(key='error', value=self.error))
         return DiagnosticStatus(level=level, name=f'ipin_loc/{self._node.get_name()}',
                                 message=message, hardware_id=HARDWARE_ID, values=values)
 

@@ -76,29 +76,51 @@ def expected_rows(t0: float, t_end: float, period_s: float) -> int:
     return k
 
 
-def _prepare_input(log: Path, frame, workdir: Path) -> tuple[Path, float]:
+def _prepare_input(log: Path, bundle, workdir: Path) -> tuple[Path, float]:
     """(MCAP to play, t_end): a .txt is converted in the model's frame; t_end is the log's end
-    as the batch path sees it (the .txt), or the last message of an .mcap."""
+    as the batch path sees it (the .txt), or the last message of an .mcap. Before any node
+    starts, the first landmark must lie where the model was trained (kalman_fusion checks it
+    again, for graphs that other players feed)."""
     from ipin_loc_nodes.core.getsensordata import LogfileError, parse_logfile
+    from ipin_loc_nodes.core.kalman_fusion import check_start_in_model_area
+    from ipin_loc_nodes.core.pipeline import fusion_config_of, initial_pose, projector_factory
     from ipin_loc_nodes.logfile_to_mcap import convert
     from ipin_loc_nodes.mcap_ros2 import McapFormatError, read_summary
 
-    if log.suffix != '.mcap':
-        try:
-            t_end = quantize_seconds(parse_logfile(log).t_end)
-            mcap = workdir / (log.stem + '.mcap')
-            convert(log, mcap, datum=frame, datum_source='model')
-        except LogfileError as exc:
-            raise RunError(str(exc)) from None
-        return mcap, t_end
     try:
+        if log.suffix != '.mcap':
+            parsed = parse_logfile(log)
+            _, x0, y0, _ = initial_pose(parsed, bundle.frame)
+            check_start_in_model_area(projector_factory(bundle)(), x0, y0,
+                                      fusion_config_of(bundle))
+            mcap = workdir / (log.stem + '.mcap')
+            convert(log, mcap, datum=bundle.frame, datum_source='model')
+            return mcap, quantize_seconds(parsed.t_end)
         summary = read_summary(log)
-    except (OSError, McapFormatError) as exc:
+        if topics.INITIAL_POSE not in summary.topics:
+            raise RunError(f'{log}: no {topics.INITIAL_POSE} (convert it with --model so that '
+                           'the first landmark gives the starting pose)')
+        _, x0, y0, _ = _first_initial_pose(log, bundle.frame)
+        check_start_in_model_area(projector_factory(bundle)(), x0, y0, fusion_config_of(bundle))
+        return log, quantize_seconds(summary.end_ns * 1e-9)
+    except (LogfileError, McapFormatError, OSError) as exc:
         raise RunError(f'{log}: {exc}') from None
-    if topics.INITIAL_POSE not in summary.topics:
-        raise RunError(f'{log}: no {topics.INITIAL_POSE} (convert it with --model so that the '
-                       'first landmark gives the starting pose)')
-    return log, quantize_seconds(summary.end_ns * 1e-9)
+    except ValueError as exc:  # no landmark, or one the model does not cover
+        raise RunError(str(exc)) from None
+
+
+def _first_initial_pose(mcap: Path, frame) -> tuple[float, float, float, int]:
+    """(t, x, y, floor) of the MCAP's first /initialpose, decoded as kalman_fusion does."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.serialization import deserialize_message
+
+    from ipin_loc_nodes import conversions
+    from ipin_loc_nodes.mcap_ros2 import iter_raw_messages
+
+    for _, _, data in iter_raw_messages(mcap, topics=[topics.INITIAL_POSE]):
+        return conversions.initial_pose_from_msg(
+            deserialize_message(data, PoseWithCovarianceStamped), frame)
+    raise ValueError(f'{mcap}: no {topics.INITIAL_POSE} message')
 
 
 def _ready(status_by_node: dict[str, dict[str, str]], need: dict[str, tuple[str, int]]) -> list:
@@ -134,7 +156,7 @@ def run_streaming(args, bundle) -> StreamResult:
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     workdir = tempfile.TemporaryDirectory(prefix='ipin-loc-run-')
-    mcap, t_end = _prepare_input(args.log, bundle.frame, Path(workdir.name))
+    mcap, t_end = _prepare_input(args.log, bundle, Path(workdir.name))
 
     wall0 = time.monotonic()
     out_stream = open(os.devnull, 'w') if args.quiet else sys.stderr
@@ -190,6 +212,9 @@ def run_streaming(args, bundle) -> StreamResult:
                 stop.set()
                 names = ', '.join(f'{n} (exit {rc})' for n, rc in dead.items())
                 raise RunError(f'node died {what}: {names}' + _last_lines(graph, dead))
+            if error := _node_error(status):
+                stop.set()
+                raise RunError(error)
             if time.monotonic() > deadline:
                 stop.set()
                 raise RunError(f'timeout ({args.timeout:g} s) {what}')
@@ -202,7 +227,7 @@ def run_streaming(args, bundle) -> StreamResult:
             time.sleep(0.1)
         start_wall = time.monotonic() - wall0
 
-        watchdog = threading.Thread(target=_watch, args=(graph, stop), daemon=True)
+        watchdog = threading.Thread(target=_watch, args=(graph, status, stop), daemon=True)
         watchdog.start()
         options = PlayOptions(rate=args.rate or 1.0, max_speed=args.rate is None,
                               wait_for_subscribers=(topics.IMU, topics.MAGNETIC_FIELD,
@@ -271,11 +296,19 @@ def run_streaming(args, bundle) -> StreamResult:
                         recorded=recorder.counts if recorder else {})
 
 
-def _watch(graph, stop: threading.Event) -> None:
-    """Stop the player as soon as a node dies, so the run fails fast."""
+def _watch(graph, status: dict, stop: threading.Event) -> None:
+    """Stop the player as soon as a node dies or reports an error, so the run fails fast."""
     while not stop.wait(0.2):
-        if graph.dead():
+        if graph.dead() or _node_error(status):
             stop.set()
+
+
+def _node_error(status: dict[str, dict[str, str]]) -> str:
+    """The first error a node reports on /diagnostics, as '<node>: <reason>' ('' if none)."""
+    for name, values in list(status.items()):
+        if values.get('error'):
+            return f'{name.removeprefix("ipin_loc/")}: {values["error"]}'
+    return ''
 
 
 def _last_lines(graph, dead: dict[str, int], n: int = 5) -> str:

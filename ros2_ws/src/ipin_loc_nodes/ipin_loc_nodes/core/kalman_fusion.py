@@ -77,6 +77,10 @@ class FusionConfig:
         'streaming fusion emit a pose as soon as its PDR step arrives instead of waiting for '
         'the next barometer sample to prove none is missing (the floor changes over seconds, '
         'so it costs nothing in accuracy); 0: no delay.')
+    max_start_distance_m: float = setting(
+        500.0, 'An initial pose farther than this from every training position of the model is '
+        'refused (OutsideModelError): the log is of another building than the model, and every '
+        'estimate would be as far off (m); 0: no check.')
     floor: FloorConfig = setting(FloorConfig(),
                                  'Barometric floor tracking and the z of each floor.')
 
@@ -87,7 +91,8 @@ class FusionConfig:
             raise ValueError(f'gate_probability must be in (0, 1), got {self.gate_probability}')
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
                      'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m',
-                     'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'pressure_delay_s'):
+                     'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'pressure_delay_s',
+                     'max_start_distance_m'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
         if self.max_consecutive_gated < 0:
@@ -169,16 +174,37 @@ def _clip_psd(c: np.ndarray, min_var: float = 0.0) -> np.ndarray:
     return (v * np.maximum(w, min_var)) @ v.T
 
 
+class OutsideModelError(ValueError):
+    """The initial pose is nowhere near the model's training positions."""
+
+
+def check_start_in_model_area(paths, x0: float, y0: float, config: FusionConfig) -> None:
+    """Raise OutsideModelError when (x0, y0) is farther than config.max_start_distance_m from
+    every position of `paths` (a core.projection.PathProjector; None: no check)."""
+    limit = config.max_start_distance_m
+    if paths is None or limit <= 0:
+        return
+    d = paths.distance_to_paths(x0, y0)
+    if d > limit:
+        where = f'{d / 1000:.1f} km' if d >= 1000 else f'{d:.0f} m'
+        raise OutsideModelError(
+            f'initial pose ({x0:.1f}, {y0:.1f}) m is {where} from the nearest training position '
+            f'of the model (limit max_start_distance_m = {limit:g} m): is the log of another '
+            'building than the model?')
+
+
 class KalmanFusion:
     """Streaming PDR + WiFi + barometer fusion; every add_* returns the poses it completed."""
 
     def __init__(self, config: FusionConfig, t0: float, x0: float, y0: float,
                  floor0: int, paths=None) -> None:
         """paths: a core.projection.PathProjector of the training paths, for the path
-        constraint (config.path_sigma_m); None: no constraint."""
+        constraint (config.path_sigma_m) and the start check (config.max_start_distance_m,
+        OutsideModelError); None: neither."""
         for name, v in (('t0', t0), ('x0', x0), ('y0', y0)):
             if not math.isfinite(v):
                 raise ValueError(f'{name} must be finite, got {v!r}')
+        check_start_in_model_area(paths, float(x0), float(y0), config)
         self.config = config
         self.paths = paths if config.path_sigma_m > 0 else None
         self.t0 = quantize_seconds(float(t0))

@@ -7,6 +7,8 @@ becomes the inverse-distance weighted mean of its few nearest training positions
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +77,12 @@ class PathProjector:
         px, py = (w @ pts) / w.sum()
         self.projected += 1
         return float(px), float(py)
+
+    def distance_to_paths(self, x: float, y: float) -> float:
+        """Distance (m) from (x, y) to the nearest training position of any floor (inf: none):
+        how far a pose is from everywhere the model has seen."""
+        return min((float(tree.query([x, y], k=1)[0]) for tree in self._trees.values()),
+                   default=math.inf)
 
     def project_pose(self, pose) -> ProjectedPose:
         """Any pose with t, x, y, floor (a FusedPose) -> ProjectedPose."""
