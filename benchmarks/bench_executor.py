@@ -85,7 +85,8 @@ def measure(kind: str, n: int, domain_id: int) -> tuple[int, float, float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('-n', type=int, default=20000, help='messages per run')
-    parser.add_argument('--domain-id', type=int, default=97)
+    parser.add_argument('--domain-id', type=int,
+                        help='ROS_DOMAIN_ID (default: one leased from domain_lease)')
     parser.add_argument('--role', choices=('sub', 'pub'), help=argparse.SUPPRESS)
     parser.add_argument('--kind', choices=KINDS, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -95,6 +96,11 @@ def main() -> int:
         _publisher(args.n)
     print('| executor | messages | CPU per message | subscriber wall |')
     print('| --- | --- | --- | --- |')
+    if args.domain_id is None:
+        from ipin_loc_nodes.domain_lease import lease_domain
+
+        lease = lease_domain()  # held until the process ends
+        args.domain_id = lease.id
     for kind in KINDS:
         count, wall, cpu = measure(kind, args.n, args.domain_id)
         print(f'| {kind} | {count} | {cpu / max(count, 1) * 1e6:.0f} us | {wall:.2f} s |')

@@ -12,7 +12,6 @@ import argparse
 import json
 import os
 import platform
-import random
 import subprocess
 import sys
 import tempfile
@@ -50,7 +49,10 @@ def find_logs(data: Path | None, tmp: Path) -> tuple[list[Path], str]:
 def bench_player(bag: Path) -> dict:
     from ipin_loc_nodes.mcap_ros2 import read_summary
 
-    domain = str(random.Random(os.getpid()).randint(120, 200))
+    from ipin_loc_nodes.domain_lease import lease_domain
+
+    lease = lease_domain()  # held until the process ends
+    domain = str(lease.id)
     env = {**os.environ, 'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     summary = read_summary(bag)

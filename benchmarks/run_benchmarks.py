@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ipin_loc_nodes.domain_lease import lease_domain
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
@@ -261,7 +262,8 @@ def main() -> int:
     largest = max(logs, key=lambda p: p.stat().st_size)
     log = parse_logfile(largest)
     say(f'graph at --max on {largest.name} ({log.duration:.0f} s of log)')
-    domain = random.Random(os.getpid()).randint(1, 100)
+    leases = [lease_domain() for _ in range(3)]  # one private domain per graph, held to the end
+    domain = leases[0].id
     wall, mon, summary = run_graph(model, largest, tmp / 'max.csv', ['--max'], domain)
     est = read_est_csv(tmp / 'max.csv')
     ref = run_batch(loc, log.without_landmarks()).estimates
@@ -291,7 +293,7 @@ def main() -> int:
     lat_log = args.latency_log or min(logs, key=lambda p: parse_logfile(p).duration)
     llog = parse_logfile(lat_log)
     say(f'graph at --rate 1 on {lat_log.name} ({llog.duration:.0f} s of log, real time)')
-    domain2 = domain % 100 + 1
+    domain2 = leases[1].id
     probe = LatencyProbe(domain2)
 
     def started(m: NodeMonitor) -> None:
@@ -334,7 +336,7 @@ def main() -> int:
     say('executor cost per message')
     per_msg = []
     for kind in KINDS:
-        count, _, cpu = measure(kind, 20000, domain2 % 100 + 1)
+        count, _, cpu = measure(kind, 20000, leases[2].id)
         per_msg.append(f'{kind} {cpu / max(count, 1) * 1e6:.0f} us')
     rows.append(('CPU per message of a bare subscriber, by executor', ', '.join(per_msg), '-',
                  '`benchmarks/bench_executor.py`: 20000 sensor_msgs/Imu, subscriber CPU time / '

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 from pathlib import Path
 
@@ -11,8 +10,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 REAL_DATA = Path(os.environ.get('IPIN_DATA', REPO.parent / 'shared' / 'data' / 'ipin2023'))
 REAL_LOGS = REAL_DATA / 'logfiles'
-
-_domain_counter = itertools.count()
 
 
 def real_logs_available() -> bool:
@@ -26,18 +23,18 @@ def real_logs_dir() -> Path:
     return REAL_LOGS
 
 
-def unique_domain_id() -> int:
-    """A ROS_DOMAIN_ID for one test graph: distinct per process and per call (1..101)."""
-    return 1 + (os.getpid() * 7 + next(_domain_counter) * 13) % 101
-
-
 @pytest.fixture
 def ros_env(monkeypatch) -> dict:
-    """Environment for a private ROS graph on localhost; also applied to this process."""
-    env = {'ROS_DOMAIN_ID': str(unique_domain_id()), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-    for k, v in env.items():
-        monkeypatch.setenv(k, v)
-    return {**os.environ, **env}
+    """Environment for a private ROS graph on localhost; also applied to this process. Its
+    ROS_DOMAIN_ID is leased for the test, so that no other ipin-loc graph here (a demo, a
+    benchmark, another test run) picks it meanwhile."""
+    from ipin_loc_nodes.domain_lease import lease_domain
+
+    with lease_domain() as lease:
+        env = {'ROS_DOMAIN_ID': str(lease.id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        yield {**os.environ, **env}
 
 
 def _fallback_log_text(duration_s: float = 110.0) -> str:

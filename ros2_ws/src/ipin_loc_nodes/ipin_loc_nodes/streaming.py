@@ -11,7 +11,6 @@ the overall timeout end it with RunError.
 from __future__ import annotations
 
 import os
-import random
 import sys
 import tempfile
 import threading
@@ -134,7 +133,21 @@ def _ready(status_by_node: dict[str, dict[str, str]], need: dict[str, tuple[str,
 
 
 def run_streaming(args, bundle) -> StreamResult:
-    """Run one log through the graph; args as `ipin-loc run` parses them."""
+    """Run one log through the graph; args as `ipin-loc run` parses them. Without
+    --domain-id the graph gets a domain id no other ipin-loc graph here holds (domain_lease)."""
+    from ipin_loc_nodes.domain_lease import DomainBusyError, lease_domain
+
+    if args.domain_id is not None:
+        return _run_streaming(args, bundle, args.domain_id)
+    try:
+        lease = lease_domain()
+    except DomainBusyError as exc:
+        raise RunError(str(exc)) from None
+    with lease:
+        return _run_streaming(args, bundle, lease.id)
+
+
+def _run_streaming(args, bundle, domain_id: int) -> StreamResult:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -152,7 +165,6 @@ def run_streaming(args, bundle) -> StreamResult:
     fusion_config = fusion_config_of(bundle)
     floors = fusion_config.floor
     period = fusion_config.output_period_s
-    domain_id = args.domain_id if args.domain_id is not None else random.randint(1, 101)
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     workdir = tempfile.TemporaryDirectory(prefix='ipin-loc-run-')

@@ -1,9 +1,9 @@
 """Localize one log: stream it through the node graph (default) or run the batch pipeline.
 
 Streaming: converts a GetSensorData .txt to MCAP in the model's frame (or takes an .mcap), starts
-the five nodes on a private ROS_DOMAIN_ID, plays the log losslessly (--rate R or --max),
-collects /projected_pose into EST.csv and stops once the last row (one every 0.5 s from the
-first landmark to the end of the log) has arrived. Only /initialpose is used of the landmarks.
+the five nodes on a private ROS_DOMAIN_ID (one that no other ipin-loc graph here holds), plays
+the log losslessly (--rate R or --max), collects /projected_pose into EST.csv and stops once
+the last row (one every 0.5 s from the first landmark to the end of the log) has arrived. Only /initialpose is used of the landmarks.
 --batch computes the same EST.csv without ROS (within 1e-6 m of the graph's). Exits non-zero
 with the reason on any failure: a node that died, a timeout, a missing file, a log whose first
 landmark lies farther than max_start_distance_m (500 m) from every training position of the
@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--plot', action='store_true', help='also write EST.png (needs POSI)')
     parser.add_argument('--params', type=Path, metavar='FILE', help='ROS parameter YAML')
     parser.add_argument('--domain-id', type=int, metavar='N',
-                        help='ROS_DOMAIN_ID of the graph (default: a free-looking random one)')
+                        help='ROS_DOMAIN_ID of the graph (default: a random one that no other '
+                        'ipin-loc graph on this machine holds)')
     parser.add_argument('--lag', type=float, default=DEFAULT_LAG_S, metavar='S',
                         help=f'kalman_fusion lag parameter (default {DEFAULT_LAG_S:g} s)')
     parser.add_argument('--timeout', type=float, metavar='S',
