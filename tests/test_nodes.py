@@ -65,6 +65,20 @@ def test_reorder_buffer_goes_on_without_a_silent_input():
     assert buf.pop_ready() == [('pressure', 'p4')]
 
 
+def test_reorder_buffer_holds_at_most_max_events_dropping_the_oldest():
+    from ipin_loc_nodes.reorder_buffer import ReorderBuffer
+
+    buf = ReorderBuffer(('pressure', 'wifi', 'odom'), gating=('odom', 'pressure'),
+                        wifi_kind='wifi', max_events=3, clock=lambda: 0.0)
+    for t, kind in ((2.0, 'odom'), (1.0, 'pressure'), (3.0, 'pressure'), (4.0, 'odom')):
+        assert buf.push(kind, t, f'{kind[0]}{t:g}')
+    assert len(buf) == 3 and buf.overflow == {'pressure': 1}  # the oldest stamp went
+    assert not buf.push('odom', 0.5, 'o0.5')  # older than what was dropped: late, as if released
+    assert buf.pop_ready() == [('odom', 'o2'), ('pressure', 'p3')]  # o4 waits for pressure
+    with pytest.raises(ValueError, match='max_events must be >= 1'):
+        ReorderBuffer(('odom',), gating=('odom',), wifi_kind='wifi', max_events=0)
+
+
 def test_conversions_round_trip_exact():
     from ipin_loc_nodes import conversions
     from ipin_loc_nodes.core.deep_pdr import OdomPose
@@ -527,7 +541,8 @@ def test_kalman_fusion_node_does_not_wait_for_the_next_barometer_sample(ros_env,
 
 def test_kalman_fusion_node_refuses_a_start_in_another_building(ros_env, harness, tiny_bundle):
     """An /initialpose 6 km from the model's paths: ERROR on /diagnostics with the reason, no
-    pose out; a later /initialpose in the building starts the filter and clears the error."""
+    pose out, the events waiting meanwhile bounded by max_buffered_events; a later /initialpose
+    in the building starts the filter and clears the error."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
 
     from ipin_loc_msgs_py import qos
@@ -550,14 +565,17 @@ def test_kalman_fusion_node_refuses_a_start_in_another_building(ros_env, harness
             pose = OdomPose(t=float(t), x=float(t - t_from), y=0.0, yaw=0.0, cov=np.eye(2) * 0.01)
             odom_pub.publish(conversions.odom_to_msg(pose, 'odom'))
 
-    proc = start_node('kalman_fusion', ros_env, tiny_bundle, lag=0.5)
+    proc = start_node('kalman_fusion', ros_env, tiny_bundle, lag=0.5, max_buffered_events=4)
     try:
         _wait_matched(harness, [odom_pub, init_pub], topics.FUSED_POSE)
         initial_pose(10.0, 6000.0)
         wait_for(lambda: harness.diagnostics.get(name, {}).get('error'), 10, 'the error')
         refused = dict(harness.diagnostics[name])
-        walk(10.0)
-        time.sleep(1.5)  # lag 0.5 s: any pose would be out by now
+        walk(10.0)  # 7 PDR poses wait for a filter; the buffer keeps the newest 4
+        wait_for(lambda: harness.diagnostics[name].get('dropped overflow') == '3', 10,
+                 'the overflow counted')
+        assert harness.diagnostics[name]['buffered events'] == '4'
+        time.sleep(1.0)  # lag 0.5 s: any pose would be out by now
         n_refused = len(fused)
         initial_pose(20.0, 0.0)
         walk(20.0)

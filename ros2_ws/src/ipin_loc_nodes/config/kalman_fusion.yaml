@@ -11,6 +11,9 @@ kalman_fusion:
                           # applied are dropped and counted as 'late'
     frame_id: map         # frame of /fused_pose
     stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale
+    max_buffered_events: 200000  # most events waiting in the reorder buffer (~4 h of a phone
+                          # before an /initialpose); beyond it the oldest are dropped and
+                          # counted as 'dropped overflow' on /diagnostics
     use_sim_time: false
     executor: events      # 'events': rclpy's C++ EventsExecutor (3-5x less CPU per
                           # message); 'single': the SingleThreadedExecutor

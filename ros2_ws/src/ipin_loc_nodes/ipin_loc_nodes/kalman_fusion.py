@@ -24,7 +24,7 @@ from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core import kalman_fusion, pipeline
-from ipin_loc_nodes.node_common import (NodeDiagnostics, declare, declare_config,
+from ipin_loc_nodes.node_common import (NodeDiagnostics, StartupError, declare, declare_config,
                                         load_model_bundle, relative, run_node)
 from ipin_loc_nodes.reorder_buffer import ReorderBuffer
 
@@ -42,6 +42,12 @@ class KalmanFusion(Node):
                         'pressure, a pending WiFi fix) before going on without it.')
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
+        max_buffered = declare(self, 'max_buffered_events', 200_000,
+                               'Most events the reorder buffer holds (about 4 h of a phone '
+                               'before an /initialpose); beyond it the oldest are dropped and '
+                               "counted as 'dropped overflow'.")
+        if max_buffered < 1:
+            raise StartupError(f'parameter max_buffered_events must be >= 1, got {max_buffered}')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
         self.frame = bundle.frame
         self.make_paths = pipeline.projector_factory(bundle)  # the path constraint's paths
@@ -50,7 +56,7 @@ class KalmanFusion(Node):
         self.t0 = None
         self.ended_at = None
         self.buffer = ReorderBuffer((*kalman_fusion.EVENT_ORDER, END), gating=(ODOM, PRESSURE),
-                                    wifi_kind=WIFI, lag_s=lag_s)
+                                    wifi_kind=WIFI, lag_s=lag_s, max_events=max_buffered)
 
         inputs = (topics.WIFI, topics.PDR_POSE, topics.WIFI_POSE, topics.PRESSURE)
         self.diag = NodeDiagnostics(self, inputs, stale_after)
@@ -132,8 +138,13 @@ class KalmanFusion(Node):
             self.diag.got(topic)
             return self.diag.drop(f'{kind}_malformed', str(exc))
         self.diag.got(topic, event.t)
+        overflowed = self.buffer.overflow.total()
         if not self.buffer.push(kind, event.t, event):
             return self.diag.drop('late', f'{topic} stamp {event.t:.3f} arrived after its time')
+        if self.buffer.overflow.total() > overflowed:
+            why = 'no /initialpose yet' if self.filter is None else 'an input is slow'
+            self.diag.drop('overflow', f'{self.buffer.max_events} events waiting ({why}): the '
+                           'oldest was dropped')
         self.release()
 
     def release(self) -> None:

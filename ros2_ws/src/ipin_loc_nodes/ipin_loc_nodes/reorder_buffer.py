@@ -10,7 +10,9 @@ the first PDR pose needs a whole IMU window first, and a phone without a baromet
 sends pressure.
 Ties at equal stamps go in `order` (core.kalman_fusion.EVENT_ORDER); an event that arrives
 after its place in that order was passed is refused as late. With every input alive this
-gives exactly the sequence the batch path builds by sorting.
+gives exactly the sequence the batch path builds by sorting. At most `max_events` wait: beyond
+that the oldest goes (counted in `overflow`), so a consumer that cannot start (kalman_fusion
+without an /initialpose) holds bounded memory.
 """
 
 from __future__ import annotations
@@ -33,13 +35,16 @@ class ReorderBuffer:
     """Events (kind, t, payload) in; (kind, payload) out in (t, order of kind) order."""
 
     def __init__(self, order: Sequence[str], gating: Sequence[str], wifi_kind: str,
-                 lag_s: float = 2.0, startup_s: float = 10.0,
+                 lag_s: float = 2.0, startup_s: float = 10.0, max_events: int = 200_000,
                  clock: Callable[[], float] = time.monotonic) -> None:
+        if max_events < 1:
+            raise ValueError(f'max_events must be >= 1, got {max_events}')
         self.rank = {kind: i for i, kind in enumerate(order)}
         self.gating = tuple(gating)
         self.wifi_kind = wifi_kind
         self.lag_s = lag_s
         self.startup_s = max(startup_s, lag_s)
+        self.max_events = int(max_events)
         self.clock = clock
         self._heap: list[tuple[int, int, int, str, object]] = []
         self._seq = itertools.count()
@@ -50,6 +55,7 @@ class ReorderBuffer:
         self.watermark: tuple[int, int] = (-1, -1)  # (stamp ns, rank) last released
         self.late: Counter[str] = Counter()
         self.waived: Counter[str] = Counter()  # releases that did not wait for a silent input
+        self.overflow: Counter[str] = Counter()  # oldest events dropped beyond max_events
 
     def __len__(self) -> int:
         return len(self._heap)
@@ -87,6 +93,10 @@ class ReorderBuffer:
             self.late[kind] += 1
             return False
         heapq.heappush(self._heap, (key, rank, next(self._seq), kind, payload))
+        if len(self._heap) > self.max_events:
+            old_key, old_rank, _, old_kind, _ = heapq.heappop(self._heap)
+            self.watermark = max(self.watermark, (old_key, old_rank))  # as if released
+            self.overflow[old_kind] += 1
         return True
 
     def _silent(self, stream: str, now: float, since: float | None = None) -> bool:
