@@ -63,8 +63,16 @@ def test_streaming_equals_batch(speed, ros_env, sim_dir, tiny_bundle, batch_csv,
             '--timeout', '240', *speed]
     if speed == ['--max']:
         argv += ['--record', str(record)]
-    assert main(argv) == 0, capsys.readouterr().err
-    print(capsys.readouterr().out)
+    rc = main(argv)
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    print(captured.out)
+    # progress on stderr: start-up, playback (a [play] line every 5 s when not on a terminal:
+    # the 20 s of playback at --rate 10 have some), the end
+    lines = captured.err.splitlines()
+    for prefix in ('[run] starting the five nodes', '[run] graph ready after', '[run] played ',
+                   *(['[play] '] if speed == ['--rate', '10'] else [])):
+        assert any(line.startswith(prefix) for line in lines), (prefix, captured.err)
     _assert_same_track(batch_csv, out)
     score = score_log(parse_logfile(_test_log(sim_dir)), read_est_csv(out))
     assert float(np.mean(score.errors)) < 25.0  # tiny model; the real numbers are in the report

@@ -171,6 +171,12 @@ def _run_streaming(args, bundle, domain_id: int) -> StreamResult:
     mcap, t_end = _prepare_input(args.log, bundle, Path(workdir.name))
 
     wall0 = time.monotonic()
+    show = getattr(args, 'progress', True)
+
+    def say(text: str) -> None:
+        if show:
+            print(f'[run] {text}', file=sys.stderr, flush=True)
+
     out_stream = open(os.devnull, 'w') if args.quiet else sys.stderr
     graph = Graph(args.model, args.params, out=out_stream,
                   overrides={'kalman_fusion': {'lag': float(args.lag)}})
@@ -216,6 +222,8 @@ def _run_streaming(args, bundle, domain_id: int) -> StreamResult:
             'kalman_fusion': (topics.FUSED_POSE, 1 + extra + bool(args.stages)),
             'projection': (topics.PROJECTED_POSE, 1 + extra)}
     try:
+        say(f'starting the five nodes on ROS_DOMAIN_ID {domain_id} (torch and the model load '
+            'in each: a few seconds)')
         graph.start()
 
         def check(what: str) -> None:
@@ -238,15 +246,18 @@ def _run_streaming(args, bundle, domain_id: int) -> StreamResult:
                 raise RunError(f'graph not ready after {READY_TIMEOUT_S:g} s: {waiting}')
             time.sleep(0.1)
         start_wall = time.monotonic() - wall0
+        say(f'graph ready after {start_wall:.1f} s; playing {args.log.name} '
+            f'{"as fast as the graph takes it" if args.rate is None else f"at x{args.rate:g}"}')
 
         watchdog = threading.Thread(target=_watch, args=(graph, status, stop), daemon=True)
         watchdog.start()
         options = PlayOptions(rate=args.rate or 1.0, max_speed=args.rate is None,
                               wait_for_subscribers=(topics.IMU, topics.MAGNETIC_FIELD,
-                                                    topics.WIFI), wait_timeout=30.0)
+                                                    topics.WIFI), wait_timeout=30.0,
+                              progress=show)
         play0 = time.monotonic()
         try:
-            stats = play(mcap, options, node=node, stop=stop)
+            stats = play(mcap, options, node=node, stop=stop, progress_stream=sys.stderr)
         except PlayError as exc:
             raise RunError(f'player: {exc}') from None
         check('while playing')
@@ -261,6 +272,8 @@ def _run_streaming(args, bundle, domain_id: int) -> StreamResult:
 
         if not t0:
             raise RunError(f'no {topics.INITIAL_POSE} received: the log needs a first landmark')
+        say(f'played {stats.messages} messages in {play_wall:.1f} s; {len(rows)} rows so far, '
+            'waiting for the fusion to apply the end of the log')
         # The fusion says when /end_of_log was applied, and how many rows it sent in all.
         fusion_status: dict[str, str] = {}
         last_count, last_change = -1, time.monotonic()

@@ -49,6 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--timeout', type=float, metavar='S',
                         help='give up after S wall seconds (default: from the log length)')
     parser.add_argument('--quiet', action='store_true', help="hide the nodes' log lines")
+    parser.add_argument('--no-progress', dest='progress', action='store_false',
+                        help='no [run] / [play] progress lines on stderr')
 
 
 def run(args: argparse.Namespace) -> int:
