@@ -138,7 +138,10 @@ class PdrTrainConfig:
     alpha: float = 1.0  # weight of the activity cross-entropy
     val_fraction: float = 0.2  # share of the training logs held out for early stopping
     seed: int = 0
-    threads: int = 2
+    # One thread: with two, the result depended on the run (same seed, same data: best val
+    # loss 0.1129 in one run, 0.1142 in five others, on this 2-core machine), which moved the
+    # validation p75 by 3 cm; one thread gave 0.1142 every time and trains ~12 % slower.
+    threads: int = 1
     gate_still: bool = True  # predictor: zero displacement when P(walking) < 0.5
     window: WindowConfig = WindowConfig()
     sample_every_s: float | None = None  # training windows every ... s (None: every stride)
