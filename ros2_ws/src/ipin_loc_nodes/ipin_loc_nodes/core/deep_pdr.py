@@ -138,9 +138,10 @@ class PdrTrainConfig:
     alpha: float = 1.0  # weight of the activity cross-entropy
     val_fraction: float = 0.2  # share of the training logs held out for early stopping
     seed: int = 0
-    # One thread: with two, the result depended on the run (same seed, same data: best val
-    # loss 0.1129 in one run, 0.1142 in five others, on this 2-core machine), which moved the
-    # validation p75 by 3 cm; one thread gave 0.1142 every time and trains ~12 % slower.
+    # One thread: with two, the result depended on the run (same seed and data, this 2-core
+    # machine: best val loss 0.1129 in two of nine runs, 0.1142 in the others; validation
+    # p75 2.40 vs 2.43 m); one thread gave 0.1142 in each of three runs, one of them beside
+    # two other trainings, and trains ~12 % slower.
     threads: int = 1
     gate_still: bool = True  # predictor: zero displacement when P(walking) < 0.5
     window: WindowConfig = WindowConfig()
