@@ -264,7 +264,7 @@ SPIN_ONCE_TIMEOUT_S = 0.5
 
 
 def new_executor(kind: str, context=None):
-    """'events': rclpy's C++ EventsExecutor, 3-5x less CPU per message than the Python
+    """'events': rclpy's C++ EventsExecutor, 3-7x less CPU per message than the Python
     SingleThreadedExecutor, which rebuilds its wait set in Python for every callback
     (benchmarks/bench_executor.py); it also serves callbacks in arrival order. 'single': the
     SingleThreadedExecutor."""
