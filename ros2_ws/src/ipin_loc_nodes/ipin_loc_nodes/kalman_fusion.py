@@ -46,8 +46,6 @@ class KalmanFusion(Node):
                                'Most events the reorder buffer holds (about 4 h of a phone '
                                'before an /initialpose); beyond it the oldest are dropped and '
                                "counted as 'dropped overflow'.")
-        if max_buffered < 1:
-            raise StartupError(f'parameter max_buffered_events must be >= 1, got {max_buffered}')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
         self.frame = bundle.frame
         self.make_paths = pipeline.projector_factory(bundle)  # the path constraint's paths
@@ -55,8 +53,12 @@ class KalmanFusion(Node):
         self.filter = None
         self.t0 = None
         self.ended_at = None
-        self.buffer = ReorderBuffer((*kalman_fusion.EVENT_ORDER, END), gating=(ODOM, PRESSURE),
-                                    wifi_kind=WIFI, lag_s=lag_s, max_events=max_buffered)
+        try:
+            self.buffer = ReorderBuffer((*kalman_fusion.EVENT_ORDER, END),
+                                        gating=(ODOM, PRESSURE), wifi_kind=WIFI, lag_s=lag_s,
+                                        max_events=max_buffered)
+        except ValueError as exc:
+            raise StartupError(f'parameter max_buffered_events: {exc}') from None
 
         inputs = (topics.WIFI, topics.PDR_POSE, topics.WIFI_POSE, topics.PRESSURE)
         self.diag = NodeDiagnostics(self, inputs, stale_after)

@@ -218,15 +218,17 @@ def parse_datum(text: str) -> LocalFrame:
 
 
 def convert(log_path: str | Path, out_path: str | Path,
-            datum: LocalFrame | None = None, datum_source: str = 'given') -> ConvertStats:
+            datum: LocalFrame | None = None, datum_source: str = 'given',
+            parsed: SensorLog | None = None) -> ConvertStats:
     """Convert one logfile. Without a datum, the first landmark of the log is the datum.
+    `parsed`: parse_logfile(log_path), when the caller has it already.
 
     Raises LogfileError for an unusable log. The file is written to a temporary name and
     renamed, so a failed conversion leaves no half-written MCAP behind.
     """
     t0 = time.perf_counter()
     log_path, out_path = Path(log_path), Path(out_path)
-    log = parse_logfile(log_path)
+    log = parsed if parsed is not None else parse_logfile(log_path)
     if datum is None and len(log.posi):
         datum = LocalFrame(float(log.posi[0, 2]), float(log.posi[0, 3]))
         datum_source = 'first landmark of the log'

@@ -80,7 +80,7 @@ def _prepare_input(log: Path, bundle, workdir: Path) -> tuple[Path, float]:
     as the batch path sees it (the .txt), or the last message of an .mcap. Before any node
     starts, the first landmark must lie where the model was trained (kalman_fusion checks it
     again, for graphs that other players feed)."""
-    from ipin_loc_nodes.core.getsensordata import LogfileError, parse_logfile
+    from ipin_loc_nodes.core.getsensordata import parse_logfile
     from ipin_loc_nodes.core.kalman_fusion import check_start_in_model_area
     from ipin_loc_nodes.core.pipeline import fusion_config_of, initial_pose, projector_factory
     from ipin_loc_nodes.logfile_to_mcap import convert
@@ -90,21 +90,23 @@ def _prepare_input(log: Path, bundle, workdir: Path) -> tuple[Path, float]:
         if log.suffix != '.mcap':
             parsed = parse_logfile(log)
             _, x0, y0, _ = initial_pose(parsed, bundle.frame)
-            check_start_in_model_area(projector_factory(bundle)(), x0, y0,
-                                      fusion_config_of(bundle))
-            mcap = workdir / (log.stem + '.mcap')
-            convert(log, mcap, datum=bundle.frame, datum_source='model')
-            return mcap, quantize_seconds(parsed.t_end)
-        summary = read_summary(log)
-        if topics.INITIAL_POSE not in summary.topics:
-            raise RunError(f'{log}: no {topics.INITIAL_POSE} (convert it with --model so that '
-                           'the first landmark gives the starting pose)')
-        _, x0, y0, _ = _first_initial_pose(log, bundle.frame)
+            t_end = quantize_seconds(parsed.t_end)
+        else:
+            summary = read_summary(log)
+            if topics.INITIAL_POSE not in summary.topics:
+                raise RunError(f'{log}: no {topics.INITIAL_POSE} (convert it with --model so '
+                               'that the first landmark gives the starting pose)')
+            _, x0, y0, _ = _first_initial_pose(log, bundle.frame)
+            t_end = quantize_seconds(summary.end_ns * 1e-9)
         check_start_in_model_area(projector_factory(bundle)(), x0, y0, fusion_config_of(bundle))
-        return log, quantize_seconds(summary.end_ns * 1e-9)
-    except (LogfileError, McapFormatError, OSError) as exc:
+        if log.suffix == '.mcap':
+            return log, t_end
+        mcap = workdir / (log.stem + '.mcap')
+        convert(log, mcap, datum=bundle.frame, datum_source='model', parsed=parsed)
+        return mcap, t_end
+    except (McapFormatError, OSError) as exc:
         raise RunError(f'{log}: {exc}') from None
-    except ValueError as exc:  # no landmark, or one the model does not cover
+    except ValueError as exc:  # LogfileError (names the file), no landmark, another building
         raise RunError(str(exc)) from None
 
 

@@ -3,7 +3,8 @@
 Streaming: converts a GetSensorData .txt to MCAP in the model's frame (or takes an .mcap), starts
 the five nodes on a private ROS_DOMAIN_ID (one that no other ipin-loc graph here holds), plays
 the log losslessly (--rate R or --max), collects /projected_pose into EST.csv and stops once
-the last row (one every 0.5 s from the first landmark to the end of the log) has arrived. Only /initialpose is used of the landmarks.
+the last row (one every 0.5 s from the first landmark to the end of the log) has arrived. Only
+/initialpose is used of the landmarks.
 --batch computes the same EST.csv without ROS (within 1e-6 m of the graph's). Exits non-zero
 with the reason on any failure: a node that died, a timeout, a missing file, a log whose first
 landmark lies farther than max_start_distance_m (500 m) from every training position of the

@@ -8,7 +8,6 @@ becomes the inverse-distance weighted mean of its few nearest training positions
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np
