@@ -83,6 +83,8 @@ def wait_for(predicate, timeout: float = 20.0, what: str = 'condition') -> None:
 
 
 def start_node(name: str, env: dict, model_dir=None, **params) -> subprocess.Popen:
+    """One node process; in replay QoS (lossless, as under `ipin-loc run`) unless qos= says."""
+    params.setdefault('qos', qos.REPLAY)
     return subprocess.Popen(node_command(name, model_dir, overrides=params), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
@@ -97,7 +99,7 @@ def stop_node(proc: subprocess.Popen, wait_exit: bool = False) -> str:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
     try:
-        out, _ = proc.communicate(timeout=10)
+        out, _ = proc.communicate(timeout=30)  # a loaded machine: generous
     except subprocess.TimeoutExpired:
         proc.kill()
         out, _ = proc.communicate()

@@ -127,3 +127,45 @@ def test_plays_any_rosbag2_mcap_and_imports_no_project_code(tmp_path, ros_env):
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          env={**os.environ, **ros_env})
     assert out.stdout.strip() == '[]', out.stderr
+
+
+def test_plays_a_split_rosbag2_bag_directory_in_order(tmp_path, ros_env):
+    """A bag directory of two .db3 files (a split bag, as `ros2 bag record --max-bag-size`
+    writes it), read through rosbags: both files, in log-time order; `--qos live` too."""
+    import yaml
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    Int32 = store.types['std_msgs/msg/Int32']
+    for part, first in (('a', 0), ('b', 10)):
+        with Writer(tmp_path / part, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+            conn = writer.add_connection('/counter', Int32.__msgtype__, typestore=store)
+            for k in range(first, first + 10):
+                writer.write(conn, 1_000_000_000 + k * 1_000_000,
+                             store.serialize_cdr(Int32(data=k), Int32.__msgtype__))
+    (b_file,) = (tmp_path / 'b').glob('*.db3')
+    b_file.rename(tmp_path / 'a' / 'part_1.db3')
+    meta_path = tmp_path / 'a' / 'metadata.yaml'
+    meta = yaml.safe_load(meta_path.read_text())
+    info = meta['rosbag2_bagfile_information']
+    b_info = yaml.safe_load((tmp_path / 'b' / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']
+    info['relative_file_paths'].append('part_1.db3')
+    info['files'].append({**b_info['files'][0], 'path': 'part_1.db3'})
+    info['message_count'] = 20
+    info['topics_with_message_count'][0]['message_count'] = 20
+    info['duration']['nanoseconds'] = 19_000_000
+    meta_path.write_text(yaml.safe_dump(meta))
+
+    summary = read_summary(tmp_path / 'a')
+    assert summary.topics['/counter'].message_count == 20
+    assert summary.topics['/counter'].msgtype == 'std_msgs/msg/Int32'
+    stamps = [t for _, t, _ in iter_raw_messages(tmp_path / 'a')]
+    assert stamps == [1_000_000_000 + k * 1_000_000 for k in range(20)]
+    values = [store.deserialize_cdr(d, Int32.__msgtype__).data
+              for _, _, d in iter_raw_messages(tmp_path / 'a')]
+    assert values == list(range(20))
+    for mode in ('replay', 'live'):
+        stats = play(tmp_path / 'a', PlayOptions(max_speed=True, qos=mode))
+        assert stats.per_topic == {'/counter': 20} and not stats.unacked_topics

@@ -161,6 +161,7 @@ def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim
     scans = [s for s in log.wifi if log.posi[0, 0] <= s.stamp <= log.posi[-1, 0]]
     harness.watch_diagnostics()
     fixes = harness.collect(PoseWithCovarianceStamped, topics.WIFI_POSE)
+    no_fix = harness.collect(Header, topics.WIFI_NO_FIX)
     pub = harness.publisher(String, topics.WIFI)
     proc = start_node('wifi_locator', ros_env, tiny_bundle)
     try:
@@ -171,23 +172,26 @@ def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim
         empty = WifiScan(stamp=scans[-1].stamp + 1.0, access_points=(
             AccessPoint('aa:bb:cc:dd:ee:ff', 'unknown', 2437, -50.0),))
         pub.publish(String(data=empty.to_json()))
-        wait_for(lambda: len(fixes) == len(scans) + 1, 60, 'a pose for every scan')
+        wait_for(lambda: len(fixes) + len(no_fix) == len(scans) + 1, 60, 'an answer per scan')
         wait_for(lambda: harness.diagnostics.get('ipin_loc/wifi_locator', {})
                  .get('dropped scan_malformed') == '1', 10, 'malformed scan counted')
+        diag = harness.diagnostics['ipin_loc/wifi_locator']
         assert proc.poll() is None
     finally:
         out = stop_node(proc)
     assert proc.returncode == 0, out
-    assert fixes[-1].pose.covariance[0] == -1.0  # invalid: no known access point
-    valid = fixes[:-1]
-    assert [_stamp(m) for m in valid] == pytest.approx([s.stamp for s in scans], abs=1e-9)
+    # a scan without a fix is no pose (robot_localization would fuse it): /wifi/no_fix
+    no_fix_stamps = [h.stamp.sec + h.stamp.nanosec * 1e-9 for h in no_fix]
+    assert no_fix_stamps[-1] == pytest.approx(empty.stamp, abs=1e-9)
+    assert diag['invalid fixes'] == str(len(no_fix))
+    assert sorted([_stamp(m) for m in fixes] + no_fix_stamps[:-1]) == pytest.approx(
+        [s.stamp for s in scans], abs=1e-9)
+    assert len(fixes) > 0.8 * len(scans)
     truth, _ = interpolate_constant_speed(landmarks_of(log, Model.load(tiny_bundle).frame),
-                                          np.array([_stamp(m) for m in valid]))
-    xy = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in valid
-                   if m.pose.covariance[0] != -1.0])
-    ok = np.array([m.pose.covariance[0] != -1.0 for m in valid])
-    assert ok.mean() > 0.8
-    assert float(np.median(np.hypot(*(xy - truth[ok]).T))) < 15.0
+                                          np.array([_stamp(m) for m in fixes]))
+    xy = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in fixes])
+    assert all(m.pose.covariance[0] > 0 for m in fixes)
+    assert float(np.median(np.hypot(*(xy - truth).T))) < 15.0
 
 
 def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tiny_bundle):

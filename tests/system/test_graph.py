@@ -79,11 +79,57 @@ def test_streaming_equals_batch(speed, ros_env, sim_dir, tiny_bundle, batch_csv,
     score = score_log(parse_logfile(_test_log(sim_dir)), read_est_csv(out))
     assert float(np.mean(score.errors)) < 25.0  # tiny model; the real numbers are in the report
     if speed == ['--max']:
-        with AnyReader([record]) as reader:
-            counts = {c.topic: c.msgcount for c in reader.connections}
-        assert counts[topics.PROJECTED_POSE] == len(read_est_csv(out))
-        assert counts[topics.PDR_POSE] > counts[topics.FUSED_POSE] > 0
-        assert counts[topics.WIFI_POSE] == len(parse_logfile(_test_log(sim_dir)).wifi)
+        _assert_recording_agrees(record, read_est_csv(out), parse_logfile(_test_log(sim_dir)))
+
+
+def _assert_recording_agrees(record: Path, est, log) -> None:
+    """The --record file, read by rosbags: every output, /tf and /diagnostics, agreeing with
+    EST.csv (NavSatFix, Path) and with each other (Odometry, the map -> odom transforms)."""
+    with AnyReader([record]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        hashes = {c.topic: c.digest for c in reader.connections}
+        msgs: dict[str, list] = {}
+        for conn, t_ns, raw in reader.messages():
+            msgs.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
+    stamp = lambda m: m.header.stamp.sec + m.header.stamp.nanosec * 1e-9  # noqa: E731
+    assert counts[topics.PROJECTED_POSE] == len(est)
+    assert counts[topics.PDR_POSE] > counts[topics.FUSED_POSE] > 0
+    # every scan answered once: a fix, or a /wifi/no_fix (never a pose at (0, 0))
+    assert counts[topics.WIFI_POSE] + counts.get(topics.WIFI_NO_FIX, 0) == len(log.wifi)
+    assert counts[topics.DIAGNOSTICS] > 0
+    assert hashes[topics.TF].startswith('RIHS01_') or hashes[topics.TF] == ''
+    fixes = [m for _, m in msgs[topics.PROJECTED_FIX]]
+    assert len(fixes) == len(est)
+    assert np.allclose([f.latitude for f in fixes], est.lat, rtol=0, atol=1e-12)
+    assert np.allclose([f.longitude for f in fixes], est.lon, rtol=0, atol=1e-12)
+    assert np.array_equal([f.altitude for f in fixes], est.z)
+    path = msgs[topics.PROJECTED_PATH][-1][1]
+    n = len(path.poses)
+    assert n > 0 and np.array_equal([p.pose.position.x for p in path.poses], est.x[:n])
+    odometry = [m for _, m in msgs[topics.PDR_ODOM]]
+    pdr = [m for _, m in msgs[topics.PDR_POSE]]
+    assert len(odometry) == len(pdr) and odometry[-1].child_frame_id == topics.PHONE_FRAME
+    assert [o.pose.pose.position.x for o in odometry] == [p.pose.pose.position.x for p in pdr]
+    tf = [(m.transforms[0].header.frame_id, m.transforms[0].child_frame_id, m.transforms[0])
+          for _, m in msgs[topics.TF]]
+    map_odom = [t for parent, child, t in tf if (parent, child) == ('map', 'odom')]
+    assert len(map_odom) == counts[topics.FUSED_POSE]
+    assert sum(1 for p, c, _ in tf if (p, c) == ('odom', 'phone')) == len(pdr)
+    # map -> odom composed with the odom position at t (the PDR, linear in between) is the
+    # fused pose at t
+    t_pdr = np.array([stamp(p) for p in pdr])
+    x_pdr = np.array([p.pose.pose.position.x for p in pdr])
+    y_pdr = np.array([p.pose.pose.position.y for p in pdr])
+    for (_, fused), transform in zip(msgs[topics.FUSED_POSE], map_odom):
+        t = stamp(fused)
+        assert stamp(transform) == t
+        ox, oy = np.interp(t, t_pdr, x_pdr), np.interp(t, t_pdr, y_pdr)
+        q = transform.transform.rotation
+        yaw = 2 * np.arctan2(q.z, q.w)
+        tx = transform.transform.translation.x + np.cos(yaw) * ox - np.sin(yaw) * oy
+        ty = transform.transform.translation.y + np.sin(yaw) * ox + np.cos(yaw) * oy
+        p = fused.pose.pose.position
+        assert abs(tx - p.x) < 1e-6 and abs(ty - p.y) < 1e-6
 
 
 def test_run_fails_with_a_reason_when_a_node_dies(ros_env, sim_dir, tiny_bundle, tmp_path,
@@ -141,7 +187,7 @@ def test_fusion_goes_on_without_a_killed_wifi_locator_and_resumes(ros_env, sim_d
     mcap = tmp_path / 'log.mcap'
     convert(_test_log(sim_dir), mcap, datum=Model.load(tiny_bundle).frame)
     log_lines = []
-    graph = ProcessGraph(tiny_bundle, env=ros_env, out=Lines(log_lines),
+    graph = ProcessGraph(tiny_bundle, env=ros_env, out=Lines(log_lines), qos_mode='replay',
                   # dead reckoning alone while WiFi is gone, in the position-only filter: the
                   # path constraint bounds the covariance, and the heading-bias state (an EKF)
                   # moves variance between x and y as the walk turns, so per axis it may shrink

@@ -12,8 +12,8 @@ from ipin_loc_msgs_py import MessageError, pose_layout
 from ipin_loc_msgs_py.frame import LocalFrame
 
 from ipin_loc_nodes import conversions
-from ipin_loc_nodes.core.fusion.events import wifi_event_of_fix
-from ipin_loc_nodes.core.types import MapPose, OdomPose, WifiFix
+from ipin_loc_nodes.core.fusion.events import odom_event, wifi_event_of_fix
+from ipin_loc_nodes.core.types import MapPose, OdomPose, PdrStep, WifiFix
 from ipin_loc_nodes.core.windows import ImuWindow
 
 
@@ -27,6 +27,8 @@ def test_conversions_round_trip_exact():
     odom = conversions.odom_from_msg(conversions.odom_to_msg(
         OdomPose(t=3.25, x=1.0 / 3, y=-2.0, yaw=0.5, cov=cov), 'odom'))
     assert (odom.t, odom.x, odom.y) == (3.25, 1.0 / 3, -2.0) and np.array_equal(odom.cov, cov)
+    batch_odom = odom_event(OdomPose(t=3.25, x=1.0 / 3, y=-2.0, yaw=0.5, cov=cov))
+    assert odom.yaw == batch_odom.yaw and abs(odom.yaw - 0.5) < 1e-12  # the batch path's yaw
 
     frame = LocalFrame(49.45, 11.08)
     fix = WifiFix(t=7.125, x=4.2, y=-1.1, floor=2, cov=cov, valid=True,
@@ -37,16 +39,60 @@ def test_conversions_round_trip_exact():
     assert (event.t, event.x, event.y, event.floor, event.valid) == (7.125, 4.2, -1.1, 2, True)
     assert abs(event.floor_prob - 0.7) < 1e-12
     assert_same_event(event, wifi_event_of_fix(fix, frame.floor_height_m))  # the batch path's
-    msg = conversions.wifi_fix_to_msg(WifiFix.invalid(8.0, 2), 'map', frame)
-    assert msg.pose.covariance[0] == pose_layout.NO_FIX
-    assert not conversions.wifi_fix_from_msg(msg, frame).valid
+    with pytest.raises(ValueError, match='no_fix'):  # no fix is never a pose
+        conversions.wifi_fix_to_msg(WifiFix.invalid(8.0, 2), 'map', frame)
+    no_fix = conversions.no_fix_from_msg(conversions.no_fix_to_msg(WifiFix.invalid(8.0, 2),
+                                                                   'map'))
+    batch = wifi_event_of_fix(WifiFix.invalid(8.0, 2), frame.floor_height_m)
+    assert (no_fix.t, no_fix.valid) == (batch.t, batch.valid) == (8.0, False)
 
-    pose = MapPose(t=9.5, x=-3.25, y=7.0, floor=-2, cov=cov)
-    back = conversions.map_pose_from_msg(conversions.map_pose_to_msg(pose, 'map', frame), frame)
+    pose = MapPose(t=9.5, x=-3.25, y=7.0, floor=-2, cov=cov, yaw=2.5, yaw_var=0.04)
+    msg = conversions.map_pose_to_msg(pose, 'map', frame)
+    assert msg.pose.covariance[pose_layout.IYAW] == 0.04  # the heading's variance
+    back = conversions.map_pose_from_msg(msg, frame)
     assert (back.t, back.x, back.y, back.floor) == (9.5, -3.25, 7.0, -2)
     assert np.array_equal(back.cov, cov)
+    assert abs(back.yaw - 2.5) < 1e-12 and back.yaw_var == 0.04
+    unknown = conversions.map_pose_to_msg(MapPose(9.5, 0.0, 0.0, 0, cov), 'map', frame)
+    assert unknown.pose.covariance[pose_layout.IYAW] == pose_layout.UNKNOWN_VAR
+    assert unknown.pose.pose.orientation.w == 1.0
     for floor in (-3, -1, 0, 1, 2, 7):
         assert frame.z_to_floor(frame.floor_to_z(floor)) == floor
+
+
+def test_ros_tool_outputs_carry_the_pose_twist_heading_and_geography():
+    cov = np.array([[0.3, 0.01], [0.01, 0.2]])
+    yaw = math.pi / 2  # walking north
+    pose = OdomPose(t=3.25, x=1.0, y=2.0, yaw=yaw, cov=cov)
+    msg = conversions.odometry_to_msg(pose, PdrStep(dx=0.0, dy=0.7, walking_prob=0.9, var=0.01),
+                                      0.5, 'odom', 'phone')
+    assert (msg.header.frame_id, msg.child_frame_id) == ('odom', 'phone')
+    assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == (1.0, 2.0)
+    assert msg.pose.covariance[0] == 0.3 and msg.pose.covariance[7] == 0.2
+    # 0.7 m north in 0.5 s = 1.4 m/s forward in the phone frame, whose x is the heading
+    assert abs(msg.twist.twist.linear.x - 1.4) < 1e-12 and abs(msg.twist.twist.linear.y) < 1e-12
+    assert abs(msg.twist.covariance[0] - 0.04) < 1e-12  # 0.01 m^2 / (0.5 s)^2
+    assert abs(msg.pose.pose.orientation.z - math.sin(yaw / 2)) < 1e-12
+
+    frame = LocalFrame(49.45, 11.08)
+    final = MapPose(t=9.5, x=10.0, y=-20.0, floor=2, cov=cov)
+    fix = conversions.navsat_fix_to_msg(final, 'map', frame)
+    lat, lon = frame.to_wgs84(10.0, -20.0)
+    assert (fix.latitude, fix.longitude, fix.altitude) == (lat, lon, 8.0)
+    assert fix.position_covariance[0] == 0.3 and fix.position_covariance[4] == 0.2
+    assert fix.position_covariance_type == fix.COVARIANCE_TYPE_KNOWN
+    assert fix.status.status == fix.status.STATUS_FIX
+
+    track = conversions.path_to_msg([final, MapPose(10.0, 11.0, -20.0, 2, cov)], 'map', frame)
+    assert [p.pose.position.x for p in track.poses] == [10.0, 11.0]
+    assert track.header.stamp.sec == 10 and track.poses[0].pose.position.z == 8.0
+
+    tf = conversions.map_to_odom_transform(MapPose(9.5, 3.0, 4.0, 0, cov,
+                                                   map_to_odom=(2.0, 1.0, 0.0)), 'map', 'odom')
+    assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
+    assert (tf.transform.translation.x, tf.transform.translation.y) == (2.0, 1.0)
+    assert conversions.map_to_odom_transform(MapPose(9.5, 3.0, 4.0, 0, cov), 'map',
+                                             'odom') is None
 
 
 def assert_same_event(a, b) -> None:

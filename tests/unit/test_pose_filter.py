@@ -321,3 +321,35 @@ def test_heading_bias_state_learns_a_constant_pdr_heading_error():
     err = lambda poses: np.mean([abs(p.y) for p in poses[-80:]])  # noqa: E731
     assert err(out_ekf) < 0.5 * err(out_plain)
     assert out_ekf[-1].cov.shape == (2, 2)
+
+
+@pytest.mark.parametrize('bias_sigma_deg', [0.0, 10.0])
+def test_outputs_carry_the_heading_and_the_map_to_odom_transform(bias_sigma_deg):
+    """The fused pose's heading is the PDR's (turned by the estimated bias, whose variance it
+    carries); map -> odom applied to the odom position at t gives the fused position."""
+    from ipin_loc_nodes.core.fusion.events import OdomEvent
+
+    cfg = FusionConfig(heading_bias_sigma_deg=bias_sigma_deg, path_sigma_m=0.0)
+    pf = PoseFilter(cfg, 0.0, 5.0, -3.0, 0)
+    yaw = math.pi / 2  # north
+    odom = [OdomEvent(t=0.3 * k, x=0.05 * k, y=0.8 * k, cov=np.eye(2) * 0.01 * k, yaw=yaw)
+            for k in range(1, 40)]
+    fixes = [wifi_event_of_fix(WifiFix(t=3.1 * k, x=5.0, y=-3.0 + 2.5 * k, floor=0,
+                                       cov=np.eye(2) * 4.0, valid=True, floor_prob={0: 1.0}),
+                               4.0) for k in range(1, 4)]
+    poses = fuse_events(pf, [*odom, *fixes])
+    assert len(poses) > 10
+    t_odom = [e.t for e in odom]
+    for p in poses:
+        tx, ty, bias = p.map_to_odom
+        ox = np.interp(p.t, t_odom, [e.x for e in odom])
+        oy = np.interp(p.t, t_odom, [e.y for e in odom])
+        c, s = math.cos(bias), math.sin(bias)
+        assert abs(tx + c * ox - s * oy - p.x) < 1e-9 and abs(ty + s * ox + c * oy - p.y) < 1e-9
+        assert abs(math.remainder(p.yaw - (yaw + bias), math.tau)) < 1e-12
+        if bias_sigma_deg == 0.0:
+            assert bias == 0.0 and math.isnan(p.yaw_var)
+        else:
+            assert 0.0 < p.yaw_var < 1.0  # the bias state's variance (rad^2), random walk
+    if bias_sigma_deg > 0:
+        assert poses[-1].yaw_var != poses[0].yaw_var

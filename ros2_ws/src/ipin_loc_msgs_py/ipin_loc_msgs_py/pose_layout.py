@@ -13,11 +13,15 @@ offline batch path apply the same ones, so both see bit for bit the same values.
   own model and is never encoded in z.
 - A WiFi fix's probability p of its own floor rides in its z variance:
   var_z = (1 - p) * floor_height_m^2, so a sure floor is a sure z. A scan without a fix (too
-  few known access points) goes out with covariance[IX] = NO_FIX, so the fusion knows it was
-  handled.
+  few known access points) is no pose: it goes out on /wifi/no_fix (topics), so the fusion
+  knows it was handled and other consumers (robot_localization) never fuse it.
+- Orientation: a yaw about z (ENU, rad) as the quaternion (0, 0, sin(yaw/2), cos(yaw/2));
+  `yaw_round_trip` is what a receiver decodes, which the batch path applies too.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -26,7 +30,6 @@ UNKNOWN_VAR = 1e6  # variance of a dimension the stage does not estimate (m^2 or
 IX, IXY, IYX, IY = 0, 1, DIM, DIM + 1  # the horizontal 2x2 block
 IZ = 2 * DIM + 2
 IROLL, IPITCH, IYAW = 3 * DIM + 3, 4 * DIM + 4, 5 * DIM + 5
-NO_FIX = -1.0  # covariance[IX] of a /wifi/pose that carries no position
 
 
 def floor_to_z(floor, floor_height_m: float):
@@ -67,3 +70,18 @@ def horizontal_covariance(cov36) -> np.ndarray:
     """The 2x2 horizontal block of 36 covariance values."""
     cov = np.asarray(cov36, dtype=float)
     return np.array([[cov[IX], cov[IXY]], [cov[IYX], cov[IY]]])
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by yaw (rad) about z."""
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """The yaw (rad, in (-pi, pi]) of a quaternion (its rotation about z)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def yaw_round_trip(yaw: float) -> float:
+    """The yaw a receiver decodes from a pose published with `yaw` (NaN stays NaN)."""
+    return yaw if math.isnan(yaw) else quaternion_to_yaw(*yaw_to_quaternion(yaw))

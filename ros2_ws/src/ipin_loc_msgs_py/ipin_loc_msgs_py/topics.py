@@ -18,21 +18,36 @@ CLOCK = '/clock'
 # end on /diagnostics. No pose is made up after the last PDR step.
 END_OF_LOG = '/end_of_log'
 
-# Between stages and out.
-IMU_WINDOWS = '/imu/windows'
-PDR_POSE = '/pdr/pose'
-PDR_ACTIVITY = '/pdr/activity'
-WIFI_POSE = '/wifi/pose'
-FUSED_POSE = '/fused_pose'
-PROJECTED_POSE = '/projected_pose'
+# Between stages and out (geometry_msgs/PoseWithCovarianceStamped unless said).
+IMU_WINDOWS = '/imu/windows'  # sensor_msgs/Image 32FC1
+PDR_POSE = '/pdr/pose'  # odom
+PDR_ODOM = '/pdr/odom'  # nav_msgs/Odometry: the same pose + the step's twist, odom -> phone
+PDR_ACTIVITY = '/pdr/activity'  # std_msgs/Float32
+WIFI_POSE = '/wifi/pose'  # map; only scans that gave a fix
+# std_msgs/Header, stamp = a scan that gave no fix (too few known access points): no pose, so
+# no consumer fuses it, but the fusion knows the scan was handled and need not wait for it.
+WIFI_NO_FIX = '/wifi/no_fix'
+FUSED_POSE = '/fused_pose'  # map; orientation = the fused heading
+# geometry_msgs/TransformStamped map -> odom at each fused pose (the same goes on /tf where
+# tf2_msgs is importable; recordings turn it into /tf).
+MAP_TO_ODOM = '/map_to_odom'
+PROJECTED_POSE = '/projected_pose'  # map: the final pose (EST.csv)
+PROJECTED_FIX = '/projected_pose/fix'  # sensor_msgs/NavSatFix of the final pose
+PROJECTED_PATH = '/projected_pose/path'  # nav_msgs/Path of the final track, at a low rate
 DIAGNOSTICS = '/diagnostics'
+TF = '/tf'  # tf2_msgs/TFMessage: map -> odom (kalman_fusion), odom -> phone (deep_pdr)
 
 # The main output of each node (a runner waits for it to be matched before playing).
 NODE_OUTPUT = {'imu_windower': IMU_WINDOWS, 'deep_pdr': PDR_POSE, 'wifi_locator': WIFI_POSE,
                'kalman_fusion': FUSED_POSE, 'projection': PROJECTED_POSE}
 
-# The pose topics a recorder keeps.
+# The pose topics a recorder keeps (PoseWithCovarianceStamped), and what else it records.
 POSE_TOPICS = (PDR_POSE, WIFI_POSE, FUSED_POSE, PROJECTED_POSE)
+RECORDED_TOPICS = {PDR_ODOM: 'nav_msgs/msg/Odometry', WIFI_NO_FIX: 'std_msgs/msg/Header',
+                   MAP_TO_ODOM: 'geometry_msgs/msg/TransformStamped',
+                   PROJECTED_FIX: 'sensor_msgs/msg/NavSatFix',
+                   PROJECTED_PATH: 'nav_msgs/msg/Path',
+                   DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray'}
 
 # Frames.
 MAP_FRAME = 'map'  # absolute, may jump (WiFi, fused, projected)

@@ -2,8 +2,11 @@
 # Load with: imu_windower --ros-args --params-file config/imu_windower.yaml
 # With model_dir set, the window defaults come from the model (they must match its training);
 # values here override them.
-imu_windower:
+/**/imu_windower:  # this node in any namespace (-r __ns:=/x); '/**:' would apply to every node
   ros__parameters:
+    qos: live             # 'live' (BEST_EFFORT sensor subscriptions, VOLATILE /initialpose,
+                          # KEEP_LAST 200 outputs) or 'replay' (RELIABLE + KEEP_ALL, lossless;
+                          # what ipin-loc run uses); read only
     model_dir: ''         # trained model directory (optional for this node); '' = defaults below
     rate_hz: 50.0         # resampling rate of a window (Hz)
     window_s: 1.0         # window length (s); window_s * rate_hz must be an integer (50)

@@ -3,8 +3,11 @@
 # Filter defaults come from the model (fusion config stored at training); set a key here to
 # override it (the result then differs from `ipin-loc run --batch`, which uses the model's).
 # Load with --ros-args --params-file config/kalman_fusion.yaml
-kalman_fusion:
+/**/kalman_fusion:  # this node in any namespace (-r __ns:=/x); '/**:' would apply to every node
   ros__parameters:
+    qos: live             # 'live' (BEST_EFFORT sensor subscriptions, VOLATILE /initialpose,
+                          # KEEP_LAST 200 outputs) or 'replay' (RELIABLE + KEEP_ALL, lossless;
+                          # what ipin-loc run uses); read only
     model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
     lag: 2.0              # wall seconds to wait for a slower input (PDR, pressure, a pending
                           # WiFi fix) before going on without it; events older than what was

@@ -1,7 +1,10 @@
 # projection: /fused_pose -> /projected_pose (map), pulled onto the paths walked in training.
 # Load with --ros-args --params-file config/projection.yaml
-projection:
+/**/projection:  # this node in any namespace (-r __ns:=/x); '/**:' would apply to every node
   ros__parameters:
+    qos: live             # 'live' (BEST_EFFORT sensor subscriptions, VOLATILE /initialpose,
+                          # KEEP_LAST 200 outputs) or 'replay' (RELIABLE + KEEP_ALL, lossless;
+                          # what ipin-loc run uses); read only
     model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
     frame_id: map         # frame of /projected_pose
     stale_after_s: 5.0    # wall seconds without input before /diagnostics reports it stale

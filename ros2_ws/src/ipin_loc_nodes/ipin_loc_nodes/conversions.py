@@ -11,9 +11,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from geometry_msgs.msg import PoseWithCovarianceStamped, Quaternion
-from sensor_msgs.msg import FluidPressure, Image, Imu, MagneticField
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion, TransformStamped
+from nav_msgs.msg import Odometry, Path
+from sensor_msgs.msg import FluidPressure, Image, Imu, MagneticField, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
+
+try:
+    from tf2_msgs.msg import TFMessage
+except ImportError:  # no tf2_msgs wheel on PyPI: /tf goes into recordings only (bag.recorder)
+    TFMessage = None
 
 from ipin_loc_msgs_py import MessageError, WifiScan, pose_layout
 from ipin_loc_msgs_py.frame import LocalFrame
@@ -24,11 +30,12 @@ from ipin_loc_nodes.core.fusion.events import (
     OdomEvent,
     PressureEvent,
     WifiEvent,
+    no_fix_event,
     pressure_event,
     wifi_event,
     wifi_pose_fields,
 )
-from ipin_loc_nodes.core.types import MapPose, OdomPose, WifiFix
+from ipin_loc_nodes.core.types import MapPose, OdomPose, PdrStep, WifiFix
 from ipin_loc_nodes.core.windows import QUAT, ImuWindow
 
 WINDOW_ENCODING = '32FC1'
@@ -137,15 +144,24 @@ def window_from_msg(msg: Image, shape: tuple[int, int] | None = None) -> ImuWind
 
 
 def _yaw_quaternion(yaw: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+    x, y, z, w = pose_layout.yaw_to_quaternion(yaw)
+    return Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _yaw_of(q: Quaternion) -> float:
+    return pose_layout.quaternion_to_yaw(q.x, q.y, q.z, q.w)
+
+
+def _set_pose(p, x: float, y: float, z: float, yaw: float) -> None:
+    """geometry_msgs/Pose p at (x, y, z) with heading yaw (NaN: unknown, identity)."""
+    p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
+    p.orientation = _yaw_quaternion(0.0 if math.isnan(yaw) else yaw)
 
 
 def _pose_msg(t: float, frame_id: str, x: float, y: float, z: float, cov36: list[float],
               yaw: float = 0.0) -> PoseWithCovarianceStamped:
     msg = PoseWithCovarianceStamped(header=header(t, frame_id))
-    p = msg.pose.pose
-    p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
-    p.orientation = _yaw_quaternion(yaw)
+    _set_pose(msg.pose.pose, x, y, z, yaw)
     msg.pose.covariance = cov36
     return msg
 
@@ -156,6 +172,10 @@ def _pose_fields(msg: PoseWithCovarianceStamped):
     return stamp_of(msg), p.x, p.y, p.z, np.asarray(msg.pose.covariance, dtype=float)
 
 
+def _var(v: float) -> float:
+    return pose_layout.UNKNOWN_VAR if math.isnan(v) else float(v)
+
+
 def odom_to_msg(pose: OdomPose, frame_id: str) -> PoseWithCovarianceStamped:
     """OdomPose -> PoseWithCovarianceStamped in `odom` (z and yaw variance unknown)."""
     cov = pose_layout.pose_covariance(pose.cov, pose_layout.UNKNOWN_VAR)
@@ -163,16 +183,57 @@ def odom_to_msg(pose: OdomPose, frame_id: str) -> PoseWithCovarianceStamped:
 
 
 def odom_from_msg(msg: PoseWithCovarianceStamped) -> OdomEvent:
-    """Pose in `odom` -> the filter's OdomEvent."""
+    """Pose in `odom` -> the filter's OdomEvent (with the PDR's heading)."""
     t, x, y, _, cov = _pose_fields(msg)
     cov2 = pose_layout.horizontal_covariance(cov)
     _finite('odom pose', t, x, y, *cov2.ravel())
-    return OdomEvent(t=t, x=x, y=y, cov=cov2)
+    return OdomEvent(t=t, x=x, y=y, cov=cov2, yaw=_yaw_of(msg.pose.pose.orientation))
+
+
+def odometry_to_msg(pose: OdomPose, step: PdrStep, dt: float, frame_id: str,
+                    child_frame_id: str) -> Odometry:
+    """nav_msgs/Odometry of a PDR pose: the pose in `odom` with its covariance, and the twist
+    of its last step (displacement / dt, in the child frame, whose x axis is the heading)
+    with the step's variance / dt^2 per axis."""
+    msg = Odometry(header=header(pose.t, frame_id), child_frame_id=child_frame_id)
+    _set_pose(msg.pose.pose, pose.x, pose.y, 0.0, pose.yaw)
+    msg.pose.covariance = pose_layout.pose_covariance(pose.cov, pose_layout.UNKNOWN_VAR)
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    vx, vy = step.dx / dt, step.dy / dt
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = c * vx + s * vy, -s * vx + c * vy
+    v_var = float(step.var) / (dt * dt)
+    msg.twist.covariance = pose_layout.pose_covariance(np.eye(2) * v_var,
+                                                       pose_layout.UNKNOWN_VAR)
+    return msg
+
+
+def transform_msg(t: float, frame_id: str, child_frame_id: str, x: float, y: float,
+                  yaw: float, z: float = 0.0) -> TransformStamped:
+    """geometry_msgs/TransformStamped frame_id -> child_frame_id (a translation and a yaw)."""
+    msg = TransformStamped(header=header(t, frame_id), child_frame_id=child_frame_id)
+    tr = msg.transform.translation
+    tr.x, tr.y, tr.z = float(x), float(y), float(z)
+    msg.transform.rotation = _yaw_quaternion(yaw)
+    return msg
+
+
+def odom_transform(pose: OdomPose, frame_id: str, child_frame_id: str) -> TransformStamped:
+    """The odom -> phone transform of a PDR pose (what /tf carries for /pdr/odom)."""
+    return transform_msg(pose.t, frame_id, child_frame_id, pose.x, pose.y, pose.yaw)
+
+
+def map_to_odom_transform(pose: MapPose, map_frame: str,
+                          odom_frame: str) -> TransformStamped | None:
+    """The map -> odom transform at a fused pose (None when the pose does not carry one)."""
+    if pose.map_to_odom is None:
+        return None
+    x, y, yaw = pose.map_to_odom
+    return transform_msg(pose.t, map_frame, odom_frame, x, y, yaw)
 
 
 def wifi_fix_to_msg(fix: WifiFix, frame_id: str, frame: LocalFrame) -> PoseWithCovarianceStamped:
-    """WifiFix -> pose in `map` (core.fusion.events.wifi_pose_fields: z of its floor, the floor
-    probability in the z variance; no fix -> covariance[0] = NO_FIX)."""
+    """A valid WifiFix -> pose in `map` (core.fusion.events.wifi_pose_fields: z of its floor,
+    the floor probability in the z variance)."""
     t, x, y, z, cov = wifi_pose_fields(fix, frame.floor_height_m)
     return _pose_msg(t, frame_id, x, y, z, cov)
 
@@ -180,26 +241,75 @@ def wifi_fix_to_msg(fix: WifiFix, frame_id: str, frame: LocalFrame) -> PoseWithC
 def wifi_fix_from_msg(msg: PoseWithCovarianceStamped, frame: LocalFrame) -> WifiEvent:
     """Pose in `map` from wifi_locator -> the filter's WifiEvent."""
     t, x, y, z, cov = _pose_fields(msg)
-    _finite('wifi pose', t)
-    if cov[pose_layout.IX] != pose_layout.NO_FIX:
-        _finite('wifi pose', x, y, z, cov[pose_layout.IZ],
-                *pose_layout.horizontal_covariance(cov).ravel())
+    _finite('wifi pose', t, x, y, z, cov[pose_layout.IZ],
+            *pose_layout.horizontal_covariance(cov).ravel())
     return wifi_event(t, x, y, z, cov, frame.floor_height_m)
+
+
+def no_fix_to_msg(fix: WifiFix, frame_id: str) -> Header:
+    """A scan that gave no fix -> its /wifi/no_fix Header (the scan's stamp)."""
+    return header(fix.t, frame_id)
+
+
+def no_fix_from_msg(msg: Header) -> WifiEvent:
+    """/wifi/no_fix -> the filter's event of a scan without a fix."""
+    t = stamp_to_seconds(msg.stamp.sec, msg.stamp.nanosec)
+    _finite('no fix', t)
+    return no_fix_event(t)
 
 
 def map_pose_to_msg(pose: MapPose, frame_id: str,
                     frame: LocalFrame) -> PoseWithCovarianceStamped:
-    """A fused or projected pose -> pose in `map`, z = the z of its floor (pose_layout)."""
-    cov = pose_layout.pose_covariance(pose.cov, pose_layout.UNKNOWN_VAR)
-    return _pose_msg(pose.t, frame_id, pose.x, pose.y, frame.floor_to_z(pose.floor), cov)
+    """A fused or projected pose -> pose in `map`, z = the z of its floor (pose_layout), the
+    orientation its heading (identity and UNKNOWN_VAR when unknown)."""
+    cov = pose_layout.pose_covariance(pose.cov, pose_layout.UNKNOWN_VAR, _var(pose.yaw_var))
+    return _pose_msg(pose.t, frame_id, pose.x, pose.y, frame.floor_to_z(pose.floor), cov,
+                     yaw=pose.yaw)
 
 
 def map_pose_from_msg(msg: PoseWithCovarianceStamped, frame: LocalFrame) -> MapPose:
-    """Pose in `map` -> MapPose (the floor read back from z)."""
+    """Pose in `map` -> MapPose (the floor read back from z, the heading from the
+    orientation when its variance is known)."""
     t, x, y, z, cov = _pose_fields(msg)
     cov2 = pose_layout.horizontal_covariance(cov)
     _finite('pose', t, x, y, z, *cov2.ravel())
-    return MapPose(t, x, y, frame.z_to_floor(z), cov2)
+    yaw_var = float(cov[pose_layout.IYAW])
+    known = math.isfinite(yaw_var) and yaw_var < pose_layout.UNKNOWN_VAR
+    yaw = _yaw_of(msg.pose.pose.orientation)
+    return MapPose(t, x, y, frame.z_to_floor(z), cov2, yaw=yaw,
+                   yaw_var=yaw_var if known else math.nan)
+
+
+def navsat_fix_to_msg(pose: MapPose, frame_id: str, frame: LocalFrame) -> NavSatFix:
+    """A final pose -> sensor_msgs/NavSatFix: lat, lon from the map frame's datum (as EST.csv),
+    altitude = the z of its floor above the datum (m), position covariance in ENU m^2 (the
+    horizontal block and the floor's z variance), status STATUS_FIX."""
+    lat, lon = frame.to_wgs84(pose.x, pose.y)
+    msg = NavSatFix(header=header(pose.t, frame_id), latitude=float(lat), longitude=float(lon),
+                    altitude=float(frame.floor_to_z(pose.floor)))
+    msg.status.status = NavSatStatus.STATUS_FIX
+    msg.status.service = 0  # no satellite service: WiFi, PDR and the barometer
+    c = np.full((2, 2), pose_layout.UNKNOWN_VAR) if pose.cov is None else pose.cov
+    msg.position_covariance = [float(c[0][0]), float(c[0][1]), 0.0,
+                               float(c[1][0]), float(c[1][1]), 0.0,
+                               0.0, 0.0, float(frame.floor_height_m ** 2 / 12.0)]
+    msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_KNOWN
+    return msg
+
+
+def path_to_msg(poses: list[MapPose], frame_id: str, frame: LocalFrame) -> Path:
+    """nav_msgs/Path of poses in `map` (stamped by the last one)."""
+    msg = Path(header=header(poses[-1].t if poses else 0.0, frame_id))
+    for pose in poses:
+        ps = PoseStamped(header=header(pose.t, frame_id))
+        _set_pose(ps.pose, pose.x, pose.y, frame.floor_to_z(pose.floor), pose.yaw)
+        msg.poses.append(ps)
+    return msg
+
+
+def tf_message(transforms: list[TransformStamped]):
+    """tf2_msgs/TFMessage of transforms (None where tf2_msgs is not importable)."""
+    return None if TFMessage is None else TFMessage(transforms=transforms)
 
 
 def initial_pose_from_msg(msg: PoseWithCovarianceStamped,

@@ -1,45 +1,63 @@
-"""deep_pdr: /imu/windows -> /pdr/pose (odom) and /pdr/activity (walking probability).
+"""deep_pdr: /imu/windows -> /pdr/pose (odom), /pdr/odom and /pdr/activity (walking probability).
 
 One network inference per window (core.pdr.predictor.PdrPredictor), integrated into a
 cumulative odom pose whose covariance grows with distance walked (core.pdr.integrator).
 /pdr/activity is a std_msgs/Float32: the walking probability of the latest window, in [0, 1];
-it carries no stamp and is published right after the /pdr/pose of the same window.
+it carries no stamp and is published right after the /pdr/pose of the same window. /pdr/odom
+is the same pose as nav_msgs/Odometry (odom -> phone) with the step's twist; the odom -> phone
+transform also goes on /tf where tf2_msgs is importable.
 """
 
 from __future__ import annotations
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32
 
-from ipin_loc_msgs_py import MessageError, qos, topics
+from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.node_common import (
+    declare,
+    declare_qos,
+    declare_stale_after,
+    guarded_publisher,
+    load_model,
+    relative,
+    run_node,
+    tf_publisher,
+)
 
 
 class DeepPdr(Node):
     def __init__(self) -> None:
         super().__init__('deep_pdr')
         model = load_model(self)
-        stale_after = declare(self, 'stale_after_s', 5.0,
-                              'Wall seconds of silence after which an input is reported stale.')
+        profiles = declare_qos(self)
+        stale_after = declare_stale_after(self)
         self.frame_id = declare(self, 'frame_id', topics.ODOM_FRAME, 'Frame of /pdr/pose.')
+        self.child_frame_id = declare(self, 'child_frame_id', topics.PHONE_FRAME,
+                                      'Child frame of /pdr/odom and of the odom transform.')
+        self.stride_s = model.window.stride_s  # a step is the displacement over one stride
         self.predictor = model.deep_pdr()
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)
         self.last_t = float('-inf')
 
         self.diag = NodeDiagnostics(self, (topics.IMU_WINDOWS,), stale_after)
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped,
-                                              relative(topics.PDR_POSE), qos.STREAM)
-        self.activity_pub = self.create_publisher(Float32, relative(topics.PDR_ACTIVITY),
-                                                  qos.STREAM)
-        self.diag.watch_publisher(topics.PDR_POSE, self.pose_pub)
-        self.create_subscription(Image, relative(topics.IMU_WINDOWS), self.on_window, qos.STREAM)
+        self.pose_pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.PDR_POSE,
+                                          profiles, self.diag, watch=True)
+        self.odometry_pub = guarded_publisher(self, Odometry, topics.PDR_ODOM, profiles,
+                                              self.diag)
+        self.activity_pub = guarded_publisher(self, Float32, topics.PDR_ACTIVITY, profiles,
+                                              self.diag)
+        self.tf_pub = tf_publisher(self, self.diag)
+        self.create_subscription(Image, relative(topics.IMU_WINDOWS), self.on_window,
+                                 profiles.stream)
 
     def on_window(self, msg: Image) -> None:
         try:
@@ -58,9 +76,12 @@ class DeepPdr(Node):
             return self.diag.drop('window_rejected', str(exc))
         pose = self.integrator.step(window.t_end, step)
         self.pose_pub.publish(conversions.odom_to_msg(pose, self.frame_id))
+        self.odometry_pub.publish(conversions.odometry_to_msg(pose, step, self.stride_s,
+                                                              self.frame_id, self.child_frame_id))
+        if self.tf_pub is not None:
+            self.tf_pub.publish(conversions.tf_message([conversions.odom_transform(
+                pose, self.frame_id, self.child_frame_id)]))
         self.activity_pub.publish(Float32(data=float(step.walking_prob)))
-        self.diag.sent(topics.PDR_POSE)
-        self.diag.sent(topics.PDR_ACTIVITY)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -27,11 +27,12 @@ HARDWARE_ID = 'ipin-loc'
 class NodeDiagnostics:
     """Counters of one node, published as diagnostic_msgs/DiagnosticArray on /diagnostics.
 
-    received/published per topic, dropped per reason, and for every input: the last header stamp
-    (log time) and the wall-clock silence since its last message; an input silent for more than
-    `stale_after_s` while the node has seen data is reported stale (level WARN). A node that
-    cannot do its job with the input it has (`error`, e.g. a start pose the model does not
-    cover) reports level ERROR with that reason as the message, under the key 'error'.
+    received/published per topic, dropped per reason, publishes that failed per topic, and for
+    every input: the last header stamp (log time) and the wall-clock silence since its last
+    message; an input silent for more than `stale_after_s` while the node has seen data is
+    reported stale (level WARN). A node that cannot do its job with the input it has (`error`,
+    e.g. a start pose the model does not cover) reports level ERROR with that reason as the
+    message, under the key 'error'.
     """
 
     def __init__(self, node: Node, inputs: Iterable[str], stale_after_s: float = 5.0) -> None:
@@ -41,6 +42,7 @@ class NodeDiagnostics:
         self.received: Counter[str] = Counter()
         self.published: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
+        self.failed: Counter[str] = Counter()  # publishes that could not go out, per topic
         self.last_stamp: dict[str, float] = {}
         self.last_rx: dict[str, float] = {}
         self.extra: dict[str, Callable[[], object]] = {}
@@ -68,11 +70,19 @@ class NodeDiagnostics:
     def drop(self, reason: str, detail: str = '') -> None:
         """Count a dropped input and log it, at most once per WARN_THROTTLE_S per reason."""
         self.dropped[reason] += 1
+        self._warn(reason, f'dropped ({reason}, {self.dropped[reason]} so far): {detail}')
+
+    def publish_failed(self, topic: str, detail: str = '') -> None:
+        """Count an output that could not be published (a full or stalled reader)."""
+        self.failed[topic] += 1
+        self._warn(f'publish {topic}', f'publish failed ({topic}, {self.failed[topic]} so far; '
+                   f'a subscriber is not reading): {detail}')
+
+    def _warn(self, key: str, line: str) -> None:
         now = time.monotonic()
-        if now - self._warned_at.get(reason, -math.inf) >= WARN_THROTTLE_S:
-            self._warned_at[reason] = now
-            n = self.dropped[reason]
-            self._node.get_logger().warning(f'dropped ({reason}, {n} so far): {detail}')
+        if now - self._warned_at.get(key, -math.inf) >= WARN_THROTTLE_S:
+            self._warned_at[key] = now
+            self._node.get_logger().warning(line)
 
     def stale_inputs(self, now: float | None = None) -> list[str]:
         if not self.last_rx:
@@ -88,6 +98,8 @@ class NodeDiagnostics:
         values += [KeyValue(key=f'published {t}', value=str(n)) for t, n in self.published.items()]
         values += [KeyValue(key=f'dropped {r}', value=str(n)) for r, n in self.dropped.items()]
         values.append(KeyValue(key='dropped total', value=str(sum(self.dropped.values()))))
+        values += [KeyValue(key=f'publish failed {t}', value=str(n))
+                   for t, n in self.failed.items()]
         for t in self.inputs:
             if t in self.last_stamp:
                 values.append(KeyValue(key=f'last stamp {t}', value=f'{self.last_stamp[t]:.3f}'))
@@ -110,7 +122,10 @@ class NodeDiagnostics:
     def publish(self) -> None:
         msg = DiagnosticArray(status=[self.status()])
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        self._pub.publish(msg)
+        try:
+            self._pub.publish(msg)  # KEEP_LAST: never blocks, but never raise out of a timer
+        except (RuntimeError, OSError) as exc:
+            self.publish_failed(topics.DIAGNOSTICS, str(exc))
 
 
 def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:

@@ -11,12 +11,25 @@ import math
 from rclpy.node import Node
 from sensor_msgs.msg import Image, Imu, MagneticField
 
-from ipin_loc_msgs_py import MessageError, qos, topics
+from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, declare_config, load_model, relative, run_node
+from ipin_loc_nodes.node_common import (
+    declare,
+    declare_config,
+    declare_qos,
+    declare_stale_after,
+    guarded_publisher,
+    load_model,
+    relative,
+    run_node,
+)
+
+POSITIVE = (1e-6, math.inf)
+WINDOW_BOUNDS = {'rate_hz': POSITIVE, 'window_s': POSITIVE, 'stride_s': POSITIVE,
+                 'max_gap_s': POSITIVE, 'mag_delay_s': (0.0, math.inf)}
 
 
 class ImuWindower(Node):
@@ -32,20 +45,20 @@ class ImuWindower(Node):
                 'max_gap_s': 'A window with a larger hole in a stream is skipped (s).',
                 'mag_delay_s': 'The magnetometer rows are sampled this much earlier (s), so the '
                                'IMU sample after a window end closes it; must match the model.',
-            })
-        stale_after = declare(self, 'stale_after_s', 5.0,
-                              'Wall seconds of silence after which an input is reported stale.')
+            }, bounds=WINDOW_BOUNDS)
+        profiles = declare_qos(self)
+        stale_after = declare_stale_after(self)
         self.frame_id = declare(self, 'frame_id', topics.PHONE_FRAME, 'Frame of the windows.')
         self.windower = WindowBuffer(self.config)
         self._last_t = {topics.IMU: -math.inf, topics.MAGNETIC_FIELD: -math.inf}
 
         self.diag = NodeDiagnostics(self, (topics.IMU, topics.MAGNETIC_FIELD), stale_after)
         self.diag.extra['skipped gaps'] = lambda: self.windower.skipped_gaps
-        self.pub = self.create_publisher(Image, relative(topics.IMU_WINDOWS), qos.STREAM)
-        self.diag.watch_publisher(topics.IMU_WINDOWS, self.pub)
-        self.create_subscription(Imu, relative(topics.IMU), self.on_imu, qos.STREAM)
+        self.pub = guarded_publisher(self, Image, topics.IMU_WINDOWS, profiles, self.diag,
+                                     watch=True)
+        self.create_subscription(Imu, relative(topics.IMU), self.on_imu, profiles.sensor)
         self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD), self.on_mag,
-                                 qos.STREAM)
+                                 profiles.sensor)
 
     def on_imu(self, msg: Imu) -> None:
         try:
@@ -76,7 +89,6 @@ class ImuWindower(Node):
     def _publish(self, windows: list) -> None:
         for window in windows:
             self.pub.publish(conversions.window_to_msg(window, self.frame_id))
-        self.diag.sent(topics.IMU_WINDOWS, len(windows))
 
 
 def main(args: list[str] | None = None) -> int:

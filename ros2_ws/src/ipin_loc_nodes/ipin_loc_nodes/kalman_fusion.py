@@ -1,20 +1,24 @@
 """kalman_fusion: PDR odometry + WiFi fixes + pressure -> /fused_pose (map) every 0.5 s log time.
 
-Callbacks only decode and enqueue; a reorder buffer (core.fusion.reorder.ReorderBuffer) hands
-the events to the pose filter (core.fusion.filter.PoseFilter) in header-stamp order, ties in
-EVENT_ORDER, so the output is the one the batch path computes, whatever the replay rate. The
-raw /wifi scans only announce which fixes are pending; its subscription is created first, so
-that a scan is seen before the poses stamped after it. Nothing is published before an
+Callbacks only decode and enqueue; a reorder buffer (core.fusion.reorder.ReorderBuffer) hands the
+events to the pose filter (core.fusion.filter.PoseFilter) in header-stamp order, ties in
+EVENT_ORDER, so the output is the one the batch path computes, whatever the replay rate. The raw
+/wifi scans only announce which fixes are pending (answered by a /wifi/pose or a /wifi/no_fix); its
+subscription is created first, so that a scan is seen before the poses stamped after it. Each
+/fused_pose carries the filter's heading as its orientation; the map -> odom transform goes out on
+/map_to_odom (and on /tf where tf2_msgs is importable). Nothing is published before an
 /initialpose, nor after one far from every training position of the model (level ERROR on
-/diagnostics). A stamp on /end_of_log is the last event (after everything at or before it):
-once it is released every output is out, and /diagnostics says so at once ('end of log' and the
-published count), which is how `ipin-loc run` knows it has every row. Like the batch path, the
-filter is not flushed: the last row is the last grid time the PDR reached.
+/diagnostics). A stamp on /end_of_log is the last event (after everything at or before it): once it
+is released every output is out, and /diagnostics says so at once ('end of log' and the published
+count), which is how `ipin-loc run` knows it has every row. Like the batch path, the filter is not
+flushed: the last row is the last grid time the PDR reached.
 """
 
 from __future__ import annotations
 
-from geometry_msgs.msg import PoseWithCovarianceStamped
+import math
+
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure
@@ -33,29 +37,43 @@ from ipin_loc_nodes.node_common import (
     StartupError,
     declare,
     declare_config,
+    declare_qos,
+    declare_stale_after,
+    guarded_publisher,
     load_model,
     relative,
     run_node,
+    tf_publisher,
 )
 
 ODOM, WIFI, PRESSURE, END = 'odom', 'wifi', 'pressure', 'end'
 RELEASE_PERIOD_S = 0.05
+NON_NEGATIVE = (0.0, math.inf)
+# The ranges of FusionConfig's parameters (its __post_init__ checks the open bounds).
+FUSION_BOUNDS = {name: NON_NEGATIVE for name in (
+    'initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s', 'wifi_cov_scale',
+    'wifi_min_sigma_m', 'path_sigma_m', 'heading_bias_sigma_deg', 'heading_bias_walk_deg',
+    'pressure_delay_s', 'max_start_distance_m', 'output_period_s', 'max_consecutive_gated')}
+FUSION_BOUNDS['gate_probability'] = (0.0, 1.0)
 
 
 class KalmanFusion(Node):
     def __init__(self) -> None:
         super().__init__('kalman_fusion')
         model = load_model(self)
-        self.config = declare_config(self, FusionConfig, model.fusion)
+        profiles = declare_qos(self)
+        self.config = declare_config(self, FusionConfig, model.fusion, bounds=FUSION_BOUNDS)
         lag_s = declare(self, 'lag', 2.0, 'Wall seconds to wait for a slower input (PDR, '
-                        'pressure, a pending WiFi fix) before going on without it.')
-        stale_after = declare(self, 'stale_after_s', 5.0,
-                              'Wall seconds of silence after which an input is reported stale.')
+                        'pressure, a pending WiFi fix) before going on without it.',
+                        bounds=NON_NEGATIVE)
+        stale_after = declare_stale_after(self)
         max_buffered = declare(self, 'max_buffered_events', 200_000,
                                'Most events the reorder buffer holds (about 4 h of a phone '
                                'before an /initialpose); beyond it the oldest are dropped and '
-                               "counted as 'dropped overflow'.")
+                               "counted as 'dropped overflow'.", bounds=(1, math.inf))
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
+        self.odom_frame_id = declare(self, 'odom_frame_id', topics.ODOM_FRAME,
+                                     'Child frame of the map -> odom transform (/map_to_odom).')
         self.frame = model.frame
         self.make_paths = model.path_projector  # the path constraint's paths
         self.filter = None
@@ -75,20 +93,25 @@ class KalmanFusion(Node):
         self.diag.extra['went on without'] = lambda: dict(self.buffer.waived)
         self.diag.extra['initialised'] = lambda: self.filter is not None
         self.diag.extra['end of log'] = lambda: '' if self.ended_at is None else self.ended_at
-        self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
-                                         qos.STREAM)
-        self.diag.watch_publisher(topics.FUSED_POSE, self.pub)
+        self.pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.FUSED_POSE,
+                                     profiles, self.diag, watch=True)
+        self.transform_pub = guarded_publisher(self, TransformStamped, topics.MAP_TO_ODOM,
+                                               profiles, self.diag)
+        self.tf_pub = tf_publisher(self, self.diag)
         # /wifi first: the SingleThreadedExecutor serves ready subscriptions in creation order
         # (the EventsExecutor serves them in arrival order, and a scan comes before its fix).
-        self.create_subscription(String, relative(topics.WIFI), self.on_scan, qos.STREAM)
-        self.create_subscription(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
-                                 self.on_initial_pose, qos.LATCHED)
+        self.create_subscription(String, relative(topics.WIFI), self.on_scan, profiles.sensor)
+        for profile in profiles.initial_pose:  # live: VOLATILE and latched publishers alike
+            self.create_subscription(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
+                                     self.on_initial_pose, profile)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.PDR_POSE),
-                                 self.on_odom, qos.STREAM)
+                                 self.on_odom, profiles.stream)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.WIFI_POSE),
-                                 self.on_wifi, qos.STREAM)
+                                 self.on_wifi, profiles.stream)
+        self.create_subscription(Header, relative(topics.WIFI_NO_FIX), self.on_no_fix,
+                                 profiles.stream)
         self.create_subscription(FluidPressure, relative(topics.PRESSURE), self.on_pressure,
-                                 qos.STREAM)
+                                 profiles.sensor)
         self.create_subscription(Header, relative(topics.END_OF_LOG), self.on_end, qos.LATCHED)
         self.create_timer(RELEASE_PERIOD_S, self.release,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -130,6 +153,9 @@ class KalmanFusion(Node):
         self._enqueue(WIFI, topics.WIFI_POSE, msg,
                       lambda m: conversions.wifi_fix_from_msg(m, self.frame))
 
+    def on_no_fix(self, msg: Header) -> None:
+        self._enqueue(WIFI, topics.WIFI_NO_FIX, msg, conversions.no_fix_from_msg)
+
     def on_pressure(self, msg: FluidPressure) -> None:
         self._enqueue(PRESSURE, topics.PRESSURE, msg,
                       lambda m: conversions.pressure_event_from_msg(m, self.config))
@@ -170,8 +196,15 @@ class KalmanFusion(Node):
                 self.diag.drop(f'{kind}_rejected', str(exc))
                 continue
             for pose in poses:
-                self.pub.publish(conversions.map_pose_to_msg(pose, self.frame_id, self.frame))
-            self.diag.sent(topics.FUSED_POSE, len(poses))
+                self._publish(pose)
+
+    def _publish(self, pose) -> None:
+        self.pub.publish(conversions.map_pose_to_msg(pose, self.frame_id, self.frame))
+        transform = conversions.map_to_odom_transform(pose, self.frame_id, self.odom_frame_id)
+        if transform is not None:
+            self.transform_pub.publish(transform)
+            if self.tf_pub is not None:
+                self.tf_pub.publish(conversions.tf_message([transform]))
 
 
 def main(args: list[str] | None = None) -> int:

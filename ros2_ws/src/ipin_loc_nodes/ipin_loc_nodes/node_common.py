@@ -1,7 +1,10 @@
-"""What every ipin-loc node shares: parameters, the model, the executor, main().
+"""What every ipin-loc node shares: parameters, QoS, publishing, the model, the executor, main().
 
 Nodes stay thin: parameters are read once into the frozen config dataclass the core expects
-(`declare_config`), the model bundle is resolved once (`load_model`), every message is counted
+(`declare_config`), typed and read-only (a change at run time would be ignored), with a range
+where one applies; the QoS mode is the read-only `qos` parameter (`declare_qos`); every
+publisher is a `GuardedPublisher`, whose publish never raises out of a callback; the model
+bundle is resolved once (`load_model`), every message is counted
 (`diagnostics.NodeDiagnostics`), and start-up failures end the process with one clear line
 and a non-zero exit status instead of a traceback.
 """
@@ -10,14 +13,20 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import math
 import sys
-import typing
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -26,8 +35,12 @@ try:
 except ImportError:  # an rclpy before Jazzy: only the 'single' executor
     EventsExecutor = None
 
+from ipin_loc_msgs_py import qos, topics
+
+from ipin_loc_nodes import conversions
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
+from ipin_loc_nodes.diagnostics import NodeDiagnostics
 
 
 class StartupError(RuntimeError):
@@ -42,18 +55,65 @@ def relative(topic: str) -> str:
 # ----------------------------------------------------------------------------- parameters
 
 
+Bounds = tuple[float, float]  # inclusive (low, high) of a numeric parameter
+
+_PARAMETER_TYPES = ((bool, ParameterType.PARAMETER_BOOL), (int, ParameterType.PARAMETER_INTEGER),
+                    (float, ParameterType.PARAMETER_DOUBLE), (str, ParameterType.PARAMETER_STRING))
+_TYPE_NAMES = {ParameterType.PARAMETER_BOOL: 'true or false',
+               ParameterType.PARAMETER_INTEGER: 'an integer',
+               ParameterType.PARAMETER_DOUBLE: 'a floating-point number (write 1.0, not 1)',
+               ParameterType.PARAMETER_STRING: 'a string'}
+INT64_MAX = 2**63 - 1
+
+
+def parameter_descriptor(name: str, default, description: str, bounds: Bounds | None = None,
+                         read_only: bool = True) -> ParameterDescriptor:
+    """A typed descriptor (the type of `default`), with a range for a number when `bounds` is
+    given; read_only unless the node acts on a change at run time."""
+    descriptor = ParameterDescriptor(name=name, description=description, read_only=read_only)
+    kind = next((k for t, k in _PARAMETER_TYPES if type(default) is t), None)
+    if kind is None:  # a list: its element type is the YAML's business
+        descriptor.dynamic_typing = True
+        return descriptor
+    descriptor.type = kind
+    if bounds is not None and kind == ParameterType.PARAMETER_DOUBLE:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(bounds[0]), to_value=float(bounds[1]), step=0.0)]
+    elif bounds is not None and kind == ParameterType.PARAMETER_INTEGER:
+        descriptor.integer_range = [IntegerRange(
+            from_value=int(bounds[0]), to_value=min(int(bounds[1]), INT64_MAX)
+            if math.isfinite(bounds[1]) else INT64_MAX, step=1)]
+    return descriptor
+
+
+def declare(node: Node, name: str, default, description: str, bounds: Bounds | None = None,
+            read_only: bool = True):
+    """Declare one typed parameter (ROS checks its type and range: a bad value is a
+    StartupError naming it); its value."""
+    descriptor = parameter_descriptor(name, default, description, bounds, read_only)
+    try:
+        value = node.declare_parameter(name, default, descriptor).value
+    except InvalidParameterTypeException:
+        raise StartupError(f'parameter {name!r}: expected '
+                           f'{_TYPE_NAMES.get(descriptor.type, "a list")}') from None
+    except InvalidParameterValueException as exc:
+        raise StartupError(f'parameter {name!r}: {exc}') from None
+    return tuple(value) if isinstance(default, tuple) else value
+
+
 def declare_config(node: Node, config_cls: type, defaults: object | None = None,
-                   descriptions: Mapping[str, str] | None = None, prefix: str = '') -> object:
-    """Declare one parameter per field of the frozen dataclass `config_cls` and build it.
+                   descriptions: Mapping[str, str] | None = None,
+                   bounds: Mapping[str, Bounds] | None = None, prefix: str = '') -> object:
+    """Declare one read-only parameter per field of the frozen dataclass `config_cls` (read
+    once: the core never sees a later change) and build it.
 
     Defaults come from `defaults` (an instance, e.g. the config stored in a model bundle) or
     the dataclass defaults. Descriptions come from `descriptions` or the field metadata
-    ('description'). Values are coerced to the field's type, so `1` in a YAML file is accepted
-    for a float field.
+    ('description'); `bounds` gives the range of a numeric field.
     """
     descriptions = dict(descriptions or {})
+    bounds = dict(bounds or {})
     base = defaults if defaults is not None else config_cls()
-    hints = typing.get_type_hints(config_cls)
     values = {}
     for field in dataclasses.fields(config_cls):
         if not field.init:
@@ -63,55 +123,90 @@ def declare_config(node: Node, config_cls: type, defaults: object | None = None,
             values[field.name] = default  # nested settings stay as the bundle has them
             continue
         text = descriptions.get(field.name) or field.metadata.get('description', field.name)
-        name = prefix + field.name
-        param_default = list(default) if isinstance(default, tuple) else default
-        node.declare_parameter(name, param_default,
-                               ParameterDescriptor(description=text, dynamic_typing=True))
-        raw = node.get_parameter(name).value
-        try:
-            values[field.name] = _coerce(raw, hints.get(field.name, type(default)), default)
-        except (TypeError, ValueError) as exc:
-            raise StartupError(f'parameter {name!r}: {exc}') from None
+        if isinstance(default, np.generic):  # a bundle's config may hold numpy scalars
+            default = default.item()
+        values[field.name] = declare(node, prefix + field.name, default, text,
+                                     bounds.get(field.name))
     try:
         return config_cls(**values)
     except (TypeError, ValueError) as exc:
         raise StartupError(f'invalid {config_cls.__name__} parameters: {exc}') from None
 
 
-def _coerce(value, hint, default):
-    if value is None:
-        return default
-    if hint is float or isinstance(default, float) and not isinstance(default, bool):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f'expected a number, got {value!r}')
-        return float(value)
-    if hint is bool or isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise TypeError(f'expected true or false, got {value!r}')
-        return value
-    if hint is int or isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise TypeError(f'expected an integer, got {value!r}')
-        return value
-    if isinstance(default, tuple):
-        return tuple(value)
-    return value
-
-
-def declare(node: Node, name: str, default, description: str):
-    """Declare one plain parameter with a description; its value, of the default's type."""
-    node.declare_parameter(name, default,
-                           ParameterDescriptor(description=description, dynamic_typing=True))
+def declare_qos(node: Node) -> qos.GraphQoS:
+    """The read-only `qos` parameter ('live' by default, 'replay' under `ipin-loc run`) -> the
+    profiles of that mode (ipin_loc_msgs_py.qos)."""
+    mode = declare(node, 'qos', qos.NODE_DEFAULT,
+                   "QoS mode: 'live' (BEST_EFFORT sensor subscriptions, VOLATILE /initialpose, "
+                   f"KEEP_LAST {qos.LIVE_DEPTH} outputs) or 'replay' (RELIABLE + KEEP_ALL, "
+                   'lossless; what ipin-loc run uses).')
     try:
-        return _coerce(node.get_parameter(name).value, type(default), default)
-    except (TypeError, ValueError) as exc:
-        raise StartupError(f'parameter {name!r}: {exc}') from None
+        return qos.profiles(mode)
+    except ValueError as exc:
+        raise StartupError(str(exc)) from None
+
+
+def declare_stale_after(node: Node, default: float = 5.0, what: str = 'an input') -> float:
+    """The `stale_after_s` parameter every node has."""
+    return declare(node, 'stale_after_s', default, f'Wall seconds of silence after which {what} '
+                   'is reported stale on /diagnostics.', bounds=(0.0, math.inf))
+
+
+# ----------------------------------------------------------------------------- publishing
+
+# Extra tries of a publish that failed in replay mode: a KEEP_ALL writer whose reader is full
+# blocks ~100 ms and then fails; trying the same message again loses nothing for a reader that
+# is only slow (../shared/notes/ros2-from-pypi.md). A live (KEEP_LAST) writer never blocks.
+REPLAY_PUBLISH_RETRIES = 3
+
+
+class GuardedPublisher:
+    """A publisher whose publish() never raises out of a callback: a message that cannot go
+    out (a full or stalled reader, RCLError 'cannot publish data') is counted on /diagnostics
+    ('publish failed TOPIC') and the node goes on; sent messages are counted too."""
+
+    def __init__(self, node: Node, msg_type, topic: str, qos_profile, diag: NodeDiagnostics,
+                 retries: int = 0, watch: bool = False) -> None:
+        self.topic = topic
+        self.retries = retries
+        self.diag = diag
+        # /tf and /diagnostics stay absolute (one tree per ROS graph); the rest moves with -r
+        # __ns:=/x.
+        name = topic if topic == topics.TF else relative(topic)
+        self.publisher = node.create_publisher(msg_type, name, qos_profile)
+        if watch:
+            diag.watch_publisher(topic, self.publisher)
+
+    def publish(self, msg) -> bool:
+        """Publish msg (a message or serialized bytes); False when it could not go out."""
+        for _ in range(self.retries + 1):
+            try:
+                self.publisher.publish(msg)
+            except (RuntimeError, OSError) as exc:  # rclpy's RCLError is a RuntimeError
+                error = exc
+                continue
+            self.diag.sent(self.topic)
+            return True
+        self.diag.publish_failed(self.topic, f'{type(error).__name__}: {error} '
+                                 f'({self.retries + 1} tries)')
+        return False
+
+    def get_subscription_count(self) -> int:
+        return self.publisher.get_subscription_count()
+
+
+def guarded_publisher(node: Node, msg_type, topic: str, profiles: qos.GraphQoS,
+                      diag: NodeDiagnostics, watch: bool = False) -> GuardedPublisher:
+    """A node's output on `topic` with the output QoS of its mode."""
+    retries = REPLAY_PUBLISH_RETRIES if profiles.mode == qos.REPLAY else 0
+    return GuardedPublisher(node, msg_type, topic, profiles.output, diag, retries, watch)
 
 
 def load_model(node: Node, required: bool = True) -> Model | None:
     """The `model_dir` parameter -> the resolved model (None when optional and unset); a
     missing or bad one is a StartupError naming the file."""
-    model_dir = declare(node, 'model_dir', '', 'Trained model directory (ipin-loc train output).')
+    model_dir = declare(node, 'model_dir', '',
+                        'Trained model directory (ipin-loc train output).')
     if not model_dir:
         if not required:
             return None
@@ -124,6 +219,14 @@ def load_model(node: Node, required: bool = True) -> Model | None:
         raise StartupError(str(exc)) from None
     except (OSError, ValueError, KeyError, RuntimeError) as exc:
         raise StartupError(f'cannot load model {model_dir}: {exc}') from None
+
+
+def tf_publisher(node: Node, diag: NodeDiagnostics) -> GuardedPublisher | None:
+    """/tf where tf2_msgs is importable (a full ROS install); None otherwise (the recorder then
+    writes /tf into recordings from the transforms on their own topics)."""
+    if conversions.TFMessage is None:
+        return None
+    return GuardedPublisher(node, conversions.TFMessage, topics.TF, qos.TF, diag)
 
 
 # ----------------------------------------------------------------------------- main()

@@ -1,37 +1,66 @@
 """projection: /fused_pose -> /projected_pose (map), snapped toward the training paths.
 
 core.projection.PathProjector moves each fused pose onto the walkable paths learned from the
-training trajectories (map-free: no floor plan needed). Floor and covariance pass through.
+training trajectories (map-free: no floor plan needed). Floor, heading and covariance pass
+through. The final pose also goes out as sensor_msgs/NavSatFix (/projected_pose/fix: lat, lon
+from the model's datum, as in EST.csv) and, every path_period_s wall seconds when it grew, the
+track as nav_msgs/Path (/projected_pose/path, its last path_max_poses poses).
 """
 
 from __future__ import annotations
 
-from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.node import Node
+import math
+from collections import deque
 
-from ipin_loc_msgs_py import MessageError, qos, topics
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import NavSatFix
+
+from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.node_common import (
+    declare,
+    declare_qos,
+    declare_stale_after,
+    guarded_publisher,
+    load_model,
+    relative,
+    run_node,
+)
 
 
 class Projection(Node):
     def __init__(self) -> None:
         super().__init__('projection')
         model = load_model(self)
-        stale_after = declare(self, 'stale_after_s', 5.0,
-                              'Wall seconds of silence after which an input is reported stale.')
+        profiles = declare_qos(self)
+        stale_after = declare_stale_after(self)
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /projected_pose.')
         self.frame = model.frame
         self.projector = model.path_projector()
+        path_period_s = declare(self, 'path_period_s', 2.0, 'Wall seconds between two '
+                                'nav_msgs/Path messages of the track (only when it grew).',
+                                bounds=(0.1, math.inf))
+        path_max_poses = declare(self, 'path_max_poses', 10_000, 'Most poses in the Path '
+                                 '(the latest; 2 poses/s: 10 000 = 83 min).',
+                                 bounds=(1, math.inf))
+        self.track = deque(maxlen=path_max_poses)
+        self.track_changed = False
 
         self.diag = NodeDiagnostics(self, (topics.FUSED_POSE,), stale_after)
-        self.pub = self.create_publisher(PoseWithCovarianceStamped,
-                                         relative(topics.PROJECTED_POSE), qos.STREAM)
-        self.diag.watch_publisher(topics.PROJECTED_POSE, self.pub)
+        self.pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.PROJECTED_POSE,
+                                     profiles, self.diag, watch=True)
+        self.fix_pub = guarded_publisher(self, NavSatFix, topics.PROJECTED_FIX, profiles,
+                                         self.diag)
+        self.path_pub = guarded_publisher(self, Path, topics.PROJECTED_PATH, profiles, self.diag)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
-                                 self.on_fused, qos.STREAM)
+                                 self.on_fused, profiles.stream)
+        self.create_timer(path_period_s, self.publish_path,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def on_fused(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -42,7 +71,15 @@ class Projection(Node):
         self.diag.got(topics.FUSED_POSE, pose.t)
         projected = self.projector.project_pose(pose)
         self.pub.publish(conversions.map_pose_to_msg(projected, self.frame_id, self.frame))
-        self.diag.sent(topics.PROJECTED_POSE)
+        self.fix_pub.publish(conversions.navsat_fix_to_msg(projected, self.frame_id, self.frame))
+        self.track.append(projected)
+        self.track_changed = True
+
+    def publish_path(self) -> None:
+        if self.track_changed:
+            self.track_changed = False
+            self.path_pub.publish(conversions.path_to_msg(list(self.track), self.frame_id,
+                                                          self.frame))
 
 
 def main(args: list[str] | None = None) -> int:

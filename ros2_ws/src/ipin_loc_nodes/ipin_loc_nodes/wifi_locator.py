@@ -1,8 +1,9 @@
-"""wifi_locator: /wifi (WifiScan JSON in std_msgs/String) -> /wifi/pose (map).
+"""wifi_locator: /wifi (WifiScan JSON in std_msgs/String) -> /wifi/pose (map) or /wifi/no_fix.
 
-Every decoded scan gets a pose, stamped with the scan's stamp: a scan without a fix (too few
-known access points) carries covariance[0] = NO_FIX, so kalman_fusion knows the scan was
-handled and need not wait for it. z is the z of the floor; the z variance carries the floor
+Every decoded scan gets an answer stamped with the scan's stamp: its fix on /wifi/pose, or, for a
+scan without a fix (too few known access points), a std_msgs/Header on /wifi/no_fix (counted as
+'invalid fixes' on /diagnostics), so kalman_fusion knows the scan was handled and need not wait for
+it, and no consumer fuses a made-up pose. z is the z of the floor; the z variance carries the floor
 probability (ipin_loc_msgs_py.pose_layout). Malformed scans are dropped and counted.
 """
 
@@ -10,21 +11,29 @@ from __future__ import annotations
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 
-from ipin_loc_msgs_py import MessageError, qos, topics
+from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.node_common import (
+    declare,
+    declare_qos,
+    declare_stale_after,
+    guarded_publisher,
+    load_model,
+    relative,
+    run_node,
+)
 
 
 class WifiLocator(Node):
     def __init__(self) -> None:
         super().__init__('wifi_locator')
         model = load_model(self)
-        stale_after = declare(self, 'stale_after_s', 30.0,
-                              'Wall seconds without a scan after which /wifi is reported stale.')
+        profiles = declare_qos(self)
+        stale_after = declare_stale_after(self, 30.0, '/wifi')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /wifi/pose.')
         self.frame = model.frame
         self.locator = model.vae_locator()
@@ -32,10 +41,11 @@ class WifiLocator(Node):
 
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)
         self.diag.extra['invalid fixes'] = lambda: self.invalid
-        self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.WIFI_POSE),
-                                         qos.STREAM)
-        self.diag.watch_publisher(topics.WIFI_POSE, self.pub)
-        self.create_subscription(String, relative(topics.WIFI), self.on_scan, qos.STREAM)
+        self.pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.WIFI_POSE,
+                                     profiles, self.diag, watch=True)
+        self.no_fix_pub = guarded_publisher(self, Header, topics.WIFI_NO_FIX, profiles,
+                                            self.diag)
+        self.create_subscription(String, relative(topics.WIFI), self.on_scan, profiles.sensor)
 
     def on_scan(self, msg: String) -> None:
         try:
@@ -45,9 +55,11 @@ class WifiLocator(Node):
             return self.diag.drop('scan_malformed', str(exc))
         self.diag.got(topics.WIFI, scan.stamp)
         fix = self.locator.locate(scan)
-        self.invalid += not fix.valid
-        self.pub.publish(conversions.wifi_fix_to_msg(fix, self.frame_id, self.frame))
-        self.diag.sent(topics.WIFI_POSE)
+        if fix.valid:
+            self.pub.publish(conversions.wifi_fix_to_msg(fix, self.frame_id, self.frame))
+        else:
+            self.invalid += 1
+            self.no_fix_pub.publish(conversions.no_fix_to_msg(fix, self.frame_id))
 
 
 def main(args: list[str] | None = None) -> int:

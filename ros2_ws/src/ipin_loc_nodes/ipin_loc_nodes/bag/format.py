@@ -15,6 +15,8 @@ The writer is `bag.writer`, the reader `bag.reader`.
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 import os
 import re
 import sys
@@ -36,6 +38,17 @@ INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
 _MSG_FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 _PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
                          'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string'})
+
+
+# Types that have no wheel here but belong in every recording: their .msg text (as the ROS
+# package ships it) and the fields of their rosidl type description. rosbags' typestores have
+# them built in, so they can be serialized and read back all the same.
+BUILTIN_MSG_TEXT = {'tf2_msgs/msg/TFMessage': 'geometry_msgs/TransformStamped[] transforms\n'}
+FIELD_TYPE_NESTED = 1  # rosidl type_description_interfaces/FieldType
+FIELD_TYPE_UNBOUNDED_SEQUENCE_OFFSET = 144
+_BUILTIN_FIELDS = {'tf2_msgs/msg/TFMessage': [
+    ('transforms', FIELD_TYPE_NESTED + FIELD_TYPE_UNBOUNDED_SEQUENCE_OFFSET,
+     'geometry_msgs/msg/TransformStamped')]}
 
 
 class McapFormatError(ValueError):
@@ -74,6 +87,8 @@ def msg_file_text(msgtype: str) -> str:
         path = share / package / namespace / f'{name}.msg'
         if path.is_file():
             return path.read_text(encoding='utf-8')
+    if full_type_name(msgtype) in BUILTIN_MSG_TEXT:
+        return BUILTIN_MSG_TEXT[full_type_name(msgtype)]
     raise McapFormatError(f'no .msg file for {msgtype} under {[str(s) for s in share_dirs()]}')
 
 
@@ -135,6 +150,56 @@ def typestore_for(msgtypes: tuple[str, ...]):
         types.update(get_types_from_msg(msg_file_text(name), name))
     store.register(types)
     return store
+
+
+# ---------------------------------------------------------------- RIHS01 type hashes
+
+
+@functools.cache
+def type_description(msgtype: str) -> dict:
+    """The rosidl type description of a type: {'type_description': ..., 'referenced_type_
+    descriptions': [...]}, from the installed .json interface file (or, for a BUILTIN type,
+    built from its fields and the installed descriptions of what it references)."""
+    package, namespace, name = _split_type(msgtype)
+    for share in share_dirs():
+        path = share / package / namespace / f'{name}.json'
+        if path.is_file():
+            return json.loads(path.read_text(encoding='utf-8'))['type_description_msg']
+    full = full_type_name(msgtype)
+    if full not in _BUILTIN_FIELDS:
+        raise McapFormatError(f'no type description (.json) for {msgtype}')
+    referenced: dict[str, dict] = {}
+    fields = []
+    for field_name, type_id, nested in _BUILTIN_FIELDS[full]:
+        fields.append({'name': field_name, 'type': {
+            'type_id': type_id, 'capacity': 0, 'string_capacity': 0,
+            'nested_type_name': nested}, 'default_value': ''})
+        if nested:
+            desc = type_description(nested)
+            referenced[nested] = desc['type_description']
+            for ref in desc['referenced_type_descriptions']:
+                referenced[ref['type_name']] = ref
+    return {'type_description': {'type_name': full, 'fields': fields},
+            'referenced_type_descriptions': [referenced[k] for k in sorted(referenced)]}
+
+
+def _hashable(description: dict) -> dict:
+    return {'type_name': description['type_name'],
+            'fields': [{'name': f['name'], 'type': f['type']} for f in description['fields']]}
+
+
+@functools.cache
+def type_hash(msgtype: str) -> str:
+    """The RIHS01 hash of a type, computed as rosidl_generator_type_description does: sha256
+    of the JSON of its type description without default values, referenced types sorted by
+    name, separators ', ' and ': ' (it equals the `type_hashes` of the installed .json)."""
+    desc = type_description(msgtype)
+    hashable = {'type_description': _hashable(desc['type_description']),
+                'referenced_type_descriptions': sorted(
+                    (_hashable(d) for d in desc['referenced_type_descriptions']),
+                    key=lambda d: d['type_name'])}
+    text = json.dumps(hashable, separators=(', ', ': '), sort_keys=False)
+    return 'RIHS01_' + hashlib.sha256(text.encode('utf-8')).hexdigest()
 
 
 # ---------------------------------------------------------------- QoS metadata

@@ -1,10 +1,13 @@
-"""Lossless player of rosbag2-style MCAP files: every message, on its topic and type, in order.
+"""Lossless player of rosbag2-style MCAP files and rosbag2 bag directories (split, .mcap or
+.db3, read through rosbags): every message, on its topic and type, in order.
 
 Unlike `ros2 bag play` (KEEP_LAST 10, no waiting for readers), it loses nothing at any rate:
 RELIABLE + KEEP_ALL publishers (transient_local where the recording offered it), a wait for
 matched subscribers before the first message, a retry when a full reader queue makes publish()
 raise, and a wait for every subscriber's acknowledgement before it returns. The recorded CDR
 bytes are published as they are (no deserialization). /clock is published for use_sim_time.
+`--qos live` publishes like live drivers instead (sensor topics BEST_EFFORT KEEP_LAST, latched
+topics still latched): not lossless, for trying a `--qos live` graph as a phone would feed it.
 
 Works for any rosbag2-style MCAP: it imports no project node or core code.
 """
@@ -26,6 +29,7 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
+from ipin_loc_msgs_py import qos
 from ipin_loc_msgs_py import topics as topic_names
 
 from ipin_loc_nodes.bag.format import McapFormatError, offers_transient_local
@@ -57,6 +61,7 @@ class PlayOptions:
     clock_hz: float = 20.0  # /clock ticks per log second; 0 disables /clock
     ack_timeout: float = 30.0
     progress: bool = False
+    qos: str = 'replay'  # ipin_loc_msgs_py.qos mode of the publishers
 
 
 @dataclass
@@ -125,11 +130,11 @@ class _Progress:
         self.stream.flush()
 
 
-def _qos_for(recorded_profiles: list[dict]):
-    durability = (DurabilityPolicy.TRANSIENT_LOCAL if offers_transient_local(recorded_profiles)
-                  else DurabilityPolicy.VOLATILE)
-    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=durability)
+def _qos_for(recorded_profiles: list[dict], mode: str = qos.REPLAY):
+    if offers_transient_local(recorded_profiles):
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return qos.sensor_publisher(mode)
 
 
 def _wait_for_subscribers(publishers: dict, options: PlayOptions,
@@ -228,7 +233,8 @@ def play(path: str | Path, options: PlayOptions = PlayOptions(), node=None, cont
     try:
         for topic in selected:
             publishers[topic] = node.create_publisher(
-                classes[topic], topic, _qos_for(summary.topics[topic].qos_profiles))
+                classes[topic], topic, _qos_for(summary.topics[topic].qos_profiles,
+                                                options.qos))
         clock_pub = None
         if options.clock_hz > 0 and topic_names.CLOCK not in summary.topics:
             clock_pub = node.create_publisher(
@@ -301,7 +307,8 @@ def _play_loop(path, summary: BagSummary, options: PlayOptions, publishers: dict
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument('bag', metavar='FILE.mcap', help='rosbag2-style MCAP file')
+    parser.add_argument('bag', metavar='BAG',
+                        help='rosbag2-style MCAP file, or a rosbag2 bag directory')
     speed = parser.add_mutually_exclusive_group()
     speed.add_argument('--rate', type=float, default=1.0,
                        help='playback speed, log seconds per wall second (default 1.0)')
@@ -320,13 +327,17 @@ def add_arguments(parser) -> None:
                         help='give up waiting for subscribers after S seconds (default 10)')
     parser.add_argument('--clock-hz', type=float, default=20.0,
                         help='/clock messages per log second (default 20; 0: no /clock)')
+    parser.add_argument('--qos', choices=qos.MODES, default=qos.REPLAY,
+                        help="'replay' (default: RELIABLE + KEEP_ALL, lossless) or 'live' "
+                        '(BEST_EFFORT KEEP_LAST like a sensor driver; may drop messages)')
 
 
 def options_from_args(args) -> PlayOptions:
     return PlayOptions(rate=args.rate, max_speed=args.max, start=args.start,
                        duration=args.duration, topics=tuple(args.topics),
                        wait_for_subscribers=tuple(args.wait_for_subscribers),
-                       wait_timeout=args.wait_timeout, clock_hz=args.clock_hz, progress=True)
+                       wait_timeout=args.wait_timeout, clock_hz=args.clock_hz, progress=True,
+                       qos=args.qos)
 
 
 def run(args) -> int:

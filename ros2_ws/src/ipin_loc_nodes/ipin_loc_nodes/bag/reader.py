@@ -1,6 +1,8 @@
-"""Reader of rosbag2-style MCAP files: the summary and the raw CDR messages in log-time order.
+"""Reader of rosbag2-style MCAP files and rosbag2 bag directories: the summary and the raw CDR
+messages in log-time order.
 
-Pure Python: no rclpy, no project code but `bag.format` (the player imports it).
+A directory is read through `rosbags` (a metadata.yaml and its files: split bags, .mcap or
+.db3). Pure Python: no rclpy, no project code but `bag.format` (the player imports it).
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from pathlib import Path
 from typing import BinaryIO
 
 from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader as Rosbag2Reader
+from rosbags.rosbag2 import ReaderError
 
 from ipin_loc_nodes.bag.format import (
     MESSAGE_ENCODING,
@@ -52,8 +56,45 @@ def _open_reader(stream: BinaryIO, path: str | Path):
     return reader
 
 
+def _open_bag_dir(path: str | Path) -> Rosbag2Reader:
+    try:
+        reader = Rosbag2Reader(Path(path))
+        reader.open()
+    except ReaderError as exc:
+        raise McapFormatError(f'{path}: not a readable rosbag2 bag directory ({exc})') from None
+    return reader
+
+
+def _qos_dict(q) -> dict:
+    """A rosbags Qos -> the dict of `format.parse_qos_profiles`."""
+    return {'history': q.history.name.lower(), 'depth': q.depth,
+            'reliability': q.reliability.name.lower(),
+            'durability': q.durability.name.lower()}
+
+
+def _bag_dir_summary(path: str | Path) -> BagSummary:
+    reader = _open_bag_dir(path)
+    try:
+        topics = {}
+        for conn in reader.connections:
+            if conn.ext.serialization_format != MESSAGE_ENCODING:
+                raise McapFormatError(f'{path}: topic {conn.topic} is not ROS 2 CDR')
+            topics[conn.topic] = TopicInfo(
+                topic=conn.topic, msgtype=full_type_name(conn.msgtype),
+                qos_profiles=[_qos_dict(q) for q in conn.ext.offered_qos_profiles],
+                message_count=conn.msgcount, channel_id=conn.id)
+        end_ns = max(reader.start_time, reader.end_time - 1)  # rosbags: after the last message
+        return BagSummary(topics=topics, start_ns=reader.start_time, end_ns=end_ns,
+                          message_count=reader.message_count, metadata={})
+    finally:
+        reader.close()
+
+
 def read_summary(path: str | Path) -> BagSummary:
-    """Topics, types, QoS, counts and time range from the summary section (no message reads)."""
+    """Topics, types, QoS, counts and time range from the summary section (no message reads);
+    a directory: from its rosbag2 metadata."""
+    if Path(path).is_dir():
+        return _bag_dir_summary(path)
     with open(path, 'rb') as stream:
         reader = _open_reader(stream, path)
         summary = reader.get_summary()
@@ -80,10 +121,25 @@ def iter_raw_messages(path: str | Path, topics: Iterable[str] | None = None,
                       start_ns: int | None = None,
                       end_ns: int | None = None) -> Iterator[tuple[str, int, bytes]]:
     """(topic, log_time_ns, CDR bytes) in log-time order (file order for equal times),
-    start inclusive, end exclusive. Streams chunk by chunk."""
+    start inclusive, end exclusive. Streams chunk by chunk (a bag directory: file by file)."""
+    if Path(path).is_dir():
+        yield from _iter_bag_dir(path, topics, start_ns, end_ns)
+        return
     with open(path, 'rb') as stream:
         reader = _open_reader(stream, path)
         for _schema, channel, message in reader.iter_messages(
                 topics=list(topics) if topics is not None else None, log_time_order=True,
                 starting_at=start_ns, ending_before=end_ns):
             yield channel.topic, message.log_time, message.data
+
+
+def _iter_bag_dir(path, topics, start_ns, end_ns) -> Iterator[tuple[str, int, bytes]]:
+    reader = _open_bag_dir(path)
+    try:
+        wanted = None if topics is None else set(topics)
+        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for conn, log_ns, data in reader.messages(connections=connections, start=start_ns,
+                                                  stop=end_ns):
+            yield conn.topic, log_ns, bytes(data)
+    finally:
+        reader.close()

@@ -13,6 +13,8 @@ import sys
 import threading
 from pathlib import Path
 
+from ipin_loc_msgs_py import qos
+
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 
 
@@ -22,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--params', metavar='FILE',
                         help='ROS parameter YAML for the nodes (sections by node name, or /**)')
     parser.add_argument('--namespace', metavar='NS', help='push every node into this namespace')
+    parser.add_argument('--qos', choices=qos.MODES, default=qos.LIVE,
+                        help="'live' (default: BEST_EFFORT sensor subscriptions that real drivers "
+                        "match, VOLATILE /initialpose for RViz, KEEP_LAST outputs) or 'replay' "
+                        '(RELIABLE + KEEP_ALL, lossless: for `ipin-loc play` at full speed)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    graph = ProcessGraph(args.model, args.params, args.namespace)
+    graph = ProcessGraph(args.model, args.params, args.namespace, qos_mode=args.qos)
     status = 0
     try:
         graph.start()

@@ -80,3 +80,7 @@ class MapPose:
     y: float
     floor: int
     cov: np.ndarray | None = None
+    yaw: float = math.nan  # heading (rad, ENU), NaN: unknown; its variance (rad^2), NaN: unknown
+    yaw_var: float = math.nan
+    # Where the odom frame sits in the map at t (x, y m, yaw rad): the map -> odom transform.
+    map_to_odom: tuple[float, float, float] | None = None

@@ -89,13 +89,17 @@ class ProcessGraph:
     def __init__(self, model_dir: str | Path, params_file: str | Path | None = None,
                  namespace: str | None = None, env: Mapping[str, str] | None = None,
                  overrides: Mapping[str, Mapping[str, object]] | None = None,
-                 out: TextIO | None = None, nodes: tuple[str, ...] = NODES) -> None:
+                 out: TextIO | None = None, nodes: tuple[str, ...] = NODES,
+                 qos_mode: str | None = None) -> None:
         self.model_dir = model_dir
         self.params_file = params_file
         self.namespace = namespace
         self.env = {**(env if env is not None else os.environ), 'PYTHONUNBUFFERED': '1',
                     'RCUTILS_COLORIZED_OUTPUT': '0'}
-        self.overrides = overrides or {}
+        self.overrides = {name: dict((overrides or {}).get(name, {})) for name in nodes}
+        if qos_mode is not None:  # every node's `qos` parameter (ipin_loc_msgs_py.qos)
+            for name in nodes:
+                self.overrides[name]['qos'] = qos_mode
         self.out = out or sys.stdout
         self.node_names = nodes
         self.nodes: dict[str, NodeProcess] = {}

@@ -294,7 +294,8 @@ def _run_streaming(args, model: Model, domain_id: int) -> StreamResult:
         wall0 = time.monotonic()
         node_output: TextIO = open(os.devnull, 'w') if args.quiet else sys.stderr
         graph = ProcessGraph(args.model, args.params, out=node_output,
-                             overrides={'kalman_fusion': {'lag': float(args.lag)}})
+                             overrides={'kalman_fusion': {'lag': float(args.lag)}},
+                             qos_mode=qos.REPLAY)
         listener = RunListener(model.frame, args.stages, args.record)
         stop = threading.Event()
         run = _Run(args, model, listener, graph, stop)

@@ -26,13 +26,15 @@ EVENT_ORDER = ('pressure', 'wifi', 'odom')
 
 @dataclass(frozen=True, eq=False)
 class OdomEvent:
-    """A cumulative PDR pose in the odom frame (m; cov 2x2 m^2)."""
+    """A cumulative PDR pose in the odom frame (m; cov 2x2 m^2); yaw: its heading (rad, ENU;
+    NaN: unknown), which the filter turns into the fused pose's orientation."""
 
     t: float
     x: float
     y: float
     cov: np.ndarray
     kind: str = 'odom'
+    yaw: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +63,9 @@ Event = OdomEvent | WifiEvent | PressureEvent
 
 
 def odom_event(pose: OdomPose) -> OdomEvent:
-    return OdomEvent(float(pose.t), float(pose.x), float(pose.y), np.asarray(pose.cov))
+    """The batch path's event of a PDR pose (its yaw after the round trip of /pdr/pose)."""
+    return OdomEvent(float(pose.t), float(pose.x), float(pose.y), np.asarray(pose.cov),
+                     yaw=pose_layout.yaw_round_trip(float(pose.yaw)))
 
 
 def pressure_event(stamp: float, pascal: float, config: FusionConfig) -> PressureEvent:
@@ -69,14 +73,17 @@ def pressure_event(stamp: float, pascal: float, config: FusionConfig) -> Pressur
     return PressureEvent(quantize_seconds(float(stamp) + config.pressure_delay_s), float(pascal))
 
 
+def no_fix_event(t: float) -> WifiEvent:
+    """The event of a scan that gave no fix (/wifi/no_fix): counted by the filter, not applied."""
+    return WifiEvent(t, math.nan, math.nan, np.full((2, 2), np.nan), 0, False, 0.0)
+
+
 def wifi_pose_fields(fix: WifiFix, floor_height_m: float
                      ) -> tuple[float, float, float, float, list[float]]:
-    """A fix as a /wifi/pose carries it: (t, x, y, z, 36 covariance values); z is its floor's
-    (pose_layout), the z variance carries its floor probability, no fix -> NO_FIX."""
+    """A valid fix as a /wifi/pose carries it: (t, x, y, z, 36 covariance values); z is its
+    floor's (pose_layout), the z variance carries its floor probability."""
     if not fix.valid:
-        cov = pose_layout.pose_covariance(np.zeros((2, 2)), pose_layout.UNKNOWN_VAR)
-        cov[pose_layout.IX] = pose_layout.NO_FIX
-        return float(fix.t), 0.0, 0.0, 0.0, cov
+        raise ValueError(f'the scan at t={fix.t} gave no fix: it goes out on /wifi/no_fix')
     z_var = pose_layout.floor_prob_to_z_var(fix.own_floor_prob, floor_height_m)
     return (float(fix.t), float(fix.x), float(fix.y),
             float(pose_layout.floor_to_z(int(fix.floor), floor_height_m)),
@@ -86,15 +93,16 @@ def wifi_pose_fields(fix: WifiFix, floor_height_m: float
 def wifi_event(t: float, x: float, y: float, z: float, cov36,
                floor_height_m: float) -> WifiEvent:
     """The filter's event of a /wifi/pose (its stamp in log seconds and pose fields)."""
-    if cov36[pose_layout.IX] == pose_layout.NO_FIX:
-        return WifiEvent(t, math.nan, math.nan, np.full((2, 2), np.nan), 0, False, 0.0)
     return WifiEvent(t, x, y, pose_layout.horizontal_covariance(cov36),
                      pose_layout.z_to_floor(z, floor_height_m), True,
                      pose_layout.z_var_to_floor_prob(cov36[pose_layout.IZ], floor_height_m))
 
 
 def wifi_event_of_fix(fix: WifiFix, floor_height_m: float) -> WifiEvent:
-    """The batch path's event of a fix: the round trip through /wifi/pose without ROS."""
+    """The batch path's event of a fix: the round trip through /wifi/pose (or /wifi/no_fix)
+    without ROS."""
+    if not fix.valid:
+        return no_fix_event(quantize_seconds(fix.t))
     t, x, y, z, cov = wifi_pose_fields(fix, floor_height_m)
     return wifi_event(quantize_seconds(t), x, y, z, cov, floor_height_m)
 

@@ -109,6 +109,7 @@ class PoseFilter:
         self._t_state = self.t0  # time the filter state refers to
         self._odom_ref: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, xy, cov)
         self._odom_at_state: np.ndarray | None = None  # odom xy interpolated at _t_state
+        self._odom_yaw = math.nan  # heading of the odom move being applied (rad, odom frame)
         self._pending: list[tuple[float, int, Event]] = []  # after _t_state, awaiting odom
         self._next_k = 0
         self._last_t = -math.inf
@@ -182,6 +183,7 @@ class PoseFilter:
             ref = (self.t0, ref[1] + f * (xy - ref[1]), ref[2] + f * (cov - ref[2]))
         if self._odom_at_state is None:
             self._odom_at_state = ref[1]
+        self._odom_yaw = float(event.yaw)
         out = self._advance(ref, (t, xy, cov))
         self._odom_ref = (t, xy, cov)
         return out
@@ -320,8 +322,18 @@ class PoseFilter:
             self._constrain_to_paths(t)
         self._next_k += 1
         self.counters['outputs'] += 1
-        return MapPose(t=t, x=float(self.kf.x[STATE_X, 0]), y=float(self.kf.x[STATE_Y, 0]),
-                       floor=self.floor_tracker.floor, cov=self.kf.P[:DIM_X, :DIM_X].copy())
+        x, y = float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0])
+        # The heading: the PDR's, turned by the estimated bias (whose variance is the heading's
+        # as far as the filter knows; without the bias state the filter knows none: NaN).
+        bias, bias_var = 0.0, math.nan
+        if self.dim_x > DIM_X:
+            bias, bias_var = float(self.kf.x[STATE_BIAS, 0]), float(self.kf.P[-1, -1])
+        yaw = math.remainder(self._odom_yaw + bias, math.tau)
+        c, s_ = math.cos(bias), math.sin(bias)
+        ox, oy = self._odom_at_state  # map -> odom: x_map = T + R(bias) x_odom
+        return MapPose(t=t, x=x, y=y, floor=self.floor_tracker.floor,
+                       cov=self.kf.P[:DIM_X, :DIM_X].copy(), yaw=yaw, yaw_var=bias_var,
+                       map_to_odom=(x - (c * ox - s_ * oy), y - (s_ * ox + c * oy), bias))
 
 
 def fuse_events(pose_filter: PoseFilter, events: Iterable[Event]) -> list[MapPose]:
