@@ -7,7 +7,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# The graph publishes RELIABLE + KEEP_ALL; match it so that no pose is dropped.
+# RELIABLE matches the graph in both QoS modes; KEEP_ALL loses no pose of a replay.
 QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 

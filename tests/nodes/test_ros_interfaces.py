@@ -107,7 +107,14 @@ def test_live_nodes_take_best_effort_sensors_and_rviz_initial_pose(ros_env, harn
     last = fused[-1].pose
     heading = pose_layout.quaternion_to_yaw(last.pose.orientation.x, last.pose.orientation.y,
                                             last.pose.orientation.z, last.pose.orientation.w)
-    assert abs(heading - yaw) < 1e-9  # the PDR's heading (the tiny model has no bias state)
+    # the PDR's heading, turned by the filter's heading-bias estimate when it has that state
+    # (whose variance the orientation then carries)
+    if Model.load(tiny_bundle).fusion.heading_bias_sigma_deg > 0:
+        assert abs(heading - yaw) < 0.2
+        assert 0 < last.covariance[pose_layout.IYAW] < 1.0
+    else:
+        assert abs(heading - yaw) < 1e-9
+        assert last.covariance[pose_layout.IYAW] == pose_layout.UNKNOWN_VAR
     assert last.pose.position.y > 2.0 and abs(last.pose.position.x) < 3.0
 
 
@@ -141,10 +148,13 @@ def test_a_subscriber_that_never_reads_leaves_the_node_alive_and_counting(ros_en
                 sent += 1
                 pose = MapPose(0.01 * sent, 0.0, 0.0, 0, np.eye(2))
                 pub.publish(conversions.map_pose_to_msg(pose, 'map', frame))
-            # pace by what the reading subscriber got (a live reader may lose some)
-            deadline = time.monotonic() + 20
-            while got[0] < sent - 1000 and time.monotonic() < deadline:
+            # pace by what the reading subscriber gets (a live reader may lose some): on when
+            # it is close behind or has got nothing for a second
+            last, idle_since = got[0], time.monotonic()
+            while got[0] < sent - 500 and time.monotonic() - idle_since < 1.0:
                 time.sleep(0.01)
+                if got[0] != last:
+                    last, idle_since = got[0], time.monotonic()
             assert proc.poll() is None, 'projection died'
             if sent > 4 * target:
                 break

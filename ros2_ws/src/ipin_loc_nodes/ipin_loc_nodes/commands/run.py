@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help='replay speed, log seconds per wall second (default: --max)')
     speed.add_argument('--max', action='store_true', help='replay as fast as the graph takes it')
     parser.add_argument('--record', type=Path, metavar='OUT.mcap',
-                        help='also record every pose topic of the graph to this MCAP')
+                        help="also record the graph's outputs, /diagnostics and /tf to this MCAP")
     parser.add_argument('--batch', action='store_true',
                         help='no ROS: run the same core objects in one process')
     parser.add_argument('--stages', action='store_true',

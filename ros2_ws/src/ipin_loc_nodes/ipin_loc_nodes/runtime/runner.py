@@ -77,7 +77,7 @@ class StreamResult:
                 f'{self.play_wall_s:.2f} s, graph start-up {self.start_wall_s:.1f} s, '
                 f'ROS_DOMAIN_ID {self.domain_id})')
         if self.recorded:
-            text += f'; recorded {sum(self.recorded.values())} poses'
+            text += f'; recorded {sum(self.recorded.values())} messages'
         return text
 
 
