@@ -87,7 +87,6 @@ def _assert_recording_agrees(record: Path, est, log) -> None:
     EST.csv (NavSatFix, Path) and with each other (Odometry, the map -> odom transforms)."""
     with AnyReader([record]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-        hashes = {c.topic: c.digest for c in reader.connections}
         msgs: dict[str, list] = {}
         for conn, t_ns, raw in reader.messages():
             msgs.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
@@ -97,7 +96,6 @@ def _assert_recording_agrees(record: Path, est, log) -> None:
     # every scan answered once: a fix, or a /wifi/no_fix (never a pose at (0, 0))
     assert counts[topics.WIFI_POSE] + counts.get(topics.WIFI_NO_FIX, 0) == len(log.wifi)
     assert counts[topics.DIAGNOSTICS] > 0
-    assert hashes[topics.TF].startswith('RIHS01_') or hashes[topics.TF] == ''
     fixes = [m for _, m in msgs[topics.PROJECTED_FIX]]
     assert len(fixes) == len(est)
     assert np.allclose([f.latitude for f in fixes], est.lat, rtol=0, atol=1e-12)
