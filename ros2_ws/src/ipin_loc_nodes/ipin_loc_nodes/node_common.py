@@ -15,6 +15,7 @@ import dataclasses
 import io
 import math
 import sys
+import typing
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -114,6 +115,7 @@ def declare_config(node: Node, config_cls: type, defaults: object | None = None,
     descriptions = dict(descriptions or {})
     bounds = dict(bounds or {})
     base = defaults if defaults is not None else config_cls()
+    hints = typing.get_type_hints(config_cls)
     values = {}
     for field in dataclasses.fields(config_cls):
         if not field.init:
@@ -125,6 +127,8 @@ def declare_config(node: Node, config_cls: type, defaults: object | None = None,
         text = descriptions.get(field.name) or field.metadata.get('description', field.name)
         if isinstance(default, np.generic):  # a bundle's config may hold numpy scalars
             default = default.item()
+        if hints.get(field.name) is float and type(default) is int:  # 500 in a manifest
+            default = float(default)  # is still the float parameter the field declares
         values[field.name] = declare(node, prefix + field.name, default, text,
                                      bounds.get(field.name))
     try:
