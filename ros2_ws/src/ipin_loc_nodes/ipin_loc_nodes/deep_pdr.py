@@ -16,6 +16,7 @@ from std_msgs.msg import Float32
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
@@ -28,7 +29,7 @@ class DeepPdr(Node):
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.ODOM_FRAME, 'Frame of /pdr/pose.')
-        self.predictor = model.deep_pdr()
+        self.pdr = StreamingDeepPdr(model.deep_pdr())  # this stream's heading tracker
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)
         self.last_t = float('-inf')
@@ -53,7 +54,7 @@ class DeepPdr(Node):
                                   f'{self.last_t:.3f}')
         self.last_t = window.t_end
         try:
-            step = self.predictor.predict(window.data)
+            step = self.pdr.step(window)
         except ValueError as exc:  # e.g. a window without orientation (log without AHRS)
             return self.diag.drop('window_rejected', str(exc))
         pose = self.integrator.step(window.t_end, step)

@@ -58,6 +58,7 @@ class KalmanFusion(Node):
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
         self.frame = model.frame
         self.make_paths = model.path_projector  # the path constraint's paths
+        self.heading_map = model.heading_map('deep')  # the deep PDR's heading error by place
         self.filter = None
         self.t0 = None
         self.ended_at = None
@@ -110,7 +111,8 @@ class KalmanFusion(Node):
         if self.t0 == t0:
             return
         try:
-            pose_filter = PoseFilter(self.config, t0, x0, y0, floor0, paths=self.make_paths())
+            pose_filter = PoseFilter(self.config, t0, x0, y0, floor0, paths=self.make_paths(),
+                                     heading_map=self.heading_map)
         except OutsideModelError as exc:  # nothing it estimated would be right
             if self.diag.error != str(exc):
                 self.get_logger().error(f'initial pose refused: {exc}')

@@ -14,6 +14,7 @@ from ipin_loc_msgs_py.frame import LocalFrame
 
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
+from ipin_loc_nodes.core.fusion.heading_map import HeadingMap
 from ipin_loc_nodes.core.pdr.integrator import PdrIntegrator
 from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig
 from ipin_loc_nodes.core.projection import PathProjector
@@ -67,6 +68,18 @@ class Model:
 
         single_thread_inference()
         return self._build('pdr', lambda comp: PdrPredictor(load_pdr(comp.state, comp.meta)))
+
+    def heading_map(self, pdr: str = 'deep') -> HeadingMap | None:
+        """The heading map of the 'deep' or the 'weinberg' PDR (None: the bundle has none)."""
+        name = {'deep': 'pdr', 'weinberg': 'classic_pdr'}[pdr]
+        if name not in self.bundle.manifest.get('components', {}):
+            return None
+
+        def build(comp):
+            d = comp.meta.get('heading_map') if pdr == 'deep' else comp.meta['config'].get(
+                'heading_map')
+            return HeadingMap.from_dict(d) if d else None
+        return self._build(name, build)
 
     def weinberg_config(self) -> WeinbergPdrConfig:
         return self._build('classic_pdr',

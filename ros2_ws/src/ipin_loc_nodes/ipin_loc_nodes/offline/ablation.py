@@ -13,15 +13,20 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig
+from ipin_loc_nodes.core.windows import WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import SensorLog
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import Bundle, Component, save_bundle
+from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream
 from ipin_loc_nodes.offline.evaluation import pooled, stage_errors
 from ipin_loc_nodes.offline.metrics import ErrorStats
 from ipin_loc_nodes.offline.pdr_training import PdrTrainConfig, train_pdr
 from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
 from ipin_loc_nodes.offline.plotting import plot_stages
 from ipin_loc_nodes.offline.training import TrainConfig, train_bundle
+
+AHRS = HeadingConfig('ahrs')  # the phone heading of the PDRs before the gyro heading
 
 
 @dataclass(frozen=True)
@@ -54,7 +59,10 @@ def _variant_bundle(base: Bundle, out_dir: Path, train_logs: list[SensorLog], v:
     progress(f'[ablate] training deep PDR variant: {v.name}')
     model = train_pdr(train_logs, base.frame,
                       PdrTrainConfig(arch=v.arch, input=v.input, labels=v.labels,
-                                     epochs=config.pdr_epochs, seed=config.seed),
+                                     epochs=config.pdr_epochs, seed=config.seed,
+                                     heading=HeadingConfig(config.heading_source,
+                                                           config.heading_blend_tau_s),
+                                     n_members=config.pdr_members),
                       progress=progress)
     comps = dict(base.components)
     comps['pdr'] = Component(*model.model_state())
@@ -65,10 +73,20 @@ def _variant_bundle(base: Bundle, out_dir: Path, train_logs: list[SensorLog], v:
     return save_bundle(out_dir, manifest, comps)
 
 
+_WINDOWS: dict[tuple[str, WindowConfig], list] = {}  # every row windows a log the same way
+
+
+def _windows(log: SensorLog, window: WindowConfig) -> list:
+    key = (str(log.path), window)
+    if key not in _WINDOWS:
+        _WINDOWS[key] = windows_from_streams(imu_stream(log), mag_stream(log), window)
+    return _WINDOWS[key]
+
+
 def _evaluate(loc: Localizer, val_logs: list[SensorLog]):
     per_log, results = [], []
     for log in val_logs:
-        res = run_batch(loc, log.without_landmarks())
+        res = run_batch(loc, log.without_landmarks(), _windows(log, loc.window))
         per_log.append(stage_errors(res, log, loc.frame))
         results.append(res)
     return pooled(per_log), per_log, results
@@ -88,8 +106,11 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     base = model.bundle
     rows: list[AblationRow] = []
 
-    def loc(pdr: str, wifi: str, paths: bool = True, bias: bool = True) -> Localizer:
-        loc_ = Localizer.from_model(model, pdr, wifi)
+    def loc(pdr: str, wifi: str, paths: bool = True, bias: bool = True, heading_map: bool = True,
+            heading: HeadingConfig | None = None) -> Localizer:
+        loc_ = Localizer.from_model(model, pdr, wifi, heading=heading)
+        if not heading_map:
+            loc_.fusion = dataclasses.replace(loc_.fusion, heading_map_weight=0.0)
         if not paths:
             loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
         if not bias:
@@ -128,6 +149,17 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     mixed, _, _ = _evaluate(loc('weinberg', 'vae'), val_logs)
     rows.append(AblationRow('mixed', 'full system with Weinberg instead of the deep PDR',
                     mixed['projected']))
+    # What the heading work bought (issue 9): the heading map, then the gyro heading.
+    no_map, _, _ = _evaluate(loc('deep', 'vae', heading_map=False), val_logs)
+    ahrs, _, _ = _evaluate(loc('deep', 'vae', heading_map=False, heading=AHRS), val_logs)
+    w_ahrs, _, _ = _evaluate(loc('weinberg', 'vae', heading_map=False, heading=AHRS), val_logs)
+    rows += [AblationRow('heading', 'deep PDR alone with the AHRS heading', ahrs['pdr']),
+             AblationRow('heading', 'Weinberg PDR alone with the AHRS heading', w_ahrs['pdr']),
+             AblationRow('heading', 'full system without the heading map', no_map['projected']),
+             AblationRow('heading', 'full system with the AHRS heading, no heading map',
+                         ahrs['projected']),
+             AblationRow('heading', 'full system with Weinberg, the AHRS heading, no heading map',
+                         w_ahrs['projected'])]
 
     pngs = out / 'trajectories'
     for log, res, errs in zip(val_logs, results, per_log):
@@ -141,6 +173,7 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
                                 val_logs)
         rows += [AblationRow('variant', f'deep PDR alone ({v.name})', stats['pdr']),
                  AblationRow('variant', f'full system with {v.name}', stats['projected'])]
+    _WINDOWS.clear()
     progress(f'[ablate] done in {time.perf_counter() - started:.0f} s')
     return rows, pngs
 

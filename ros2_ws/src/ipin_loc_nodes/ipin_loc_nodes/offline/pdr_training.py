@@ -22,15 +22,22 @@ from torch import nn
 
 from ipin_loc_msgs_py.frame import LocalFrame
 
+from ipin_loc_nodes.core.fusion.heading_map import HeadingMap, fit_heading_map, heading_errors
 from ipin_loc_nodes.core.pdr.features import FEATURES, N_FEATURES, pdr_features
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
 from ipin_loc_nodes.core.pdr.models import build_model
-from ipin_loc_nodes.core.pdr.predictor import META_VERSION, PdrModel, model_input
+from ipin_loc_nodes.core.pdr.predictor import MEMBER_PREFIX, META_VERSION, PdrModel, model_input
 from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
 from ipin_loc_nodes.core.windows import WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import SensorLog
 from ipin_loc_nodes.data.landmarks import landmarks_of
 from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream
-from ipin_loc_nodes.offline.pseudo_labels import fit_heading_offset, window_labels
+from ipin_loc_nodes.offline.pseudo_labels import (
+    fit_heading_offset,
+    pseudo_positions,
+    step_times,
+    window_labels,
+)
 
 
 def _rotate(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -58,6 +65,9 @@ class PdrTrainConfig:
     gate_still: bool = True  # predictor: zero displacement when P(walking) < 0.5
     window: WindowConfig = WindowConfig()
     sample_every_s: float | None = None  # training windows every ... s (None: every stride)
+    heading: HeadingConfig = HeadingConfig()  # the phone heading the predictor rotates with
+    heading_map_cell_m: float = 2.0  # cells of the heading map (core.fusion.heading_map)
+    n_members: int = 1  # networks in the ensemble (their predictions are averaged)
 
 
 @dataclass
@@ -69,18 +79,24 @@ class LogWindows:
     disp: np.ndarray  # (N, 2) map
     walking: np.ndarray  # (N,) bool
     phone: str
+    tracked_heading: np.ndarray | None = None  # (N,) the HeadingTracker's (stride grid only)
+    xy: np.ndarray | None = None  # (N, 2) pseudo position at mid-stride (map)
+    floor: np.ndarray | None = None  # (N,)
 
 
 def prepare_log(log: SensorLog, frame: LocalFrame, window: WindowConfig = WindowConfig(),
-                labels: str = 'steps', sample_every_s: float | None = None) -> LogWindows:
+                labels: str = 'steps', sample_every_s: float | None = None,
+                heading: HeadingConfig = HeadingConfig()) -> LogWindows:
     """Windows of a training log between its first and last landmark, with labels (the
     displacement over the last window.stride_s). `sample_every_s` < stride: denser training
-    windows (overlapping labels), e.g. 0.25 s doubles the training set."""
+    windows (overlapping labels), e.g. 0.25 s doubles the training set. On the stride grid
+    also the heading tracker's phone headings and the mid-stride positions (heading map)."""
     grid = window if sample_every_s is None else replace(
         window, stride_s=sample_every_s)
     windows = windows_from_streams(imu_stream(log), mag_stream(log), grid)
     t_end = np.array([w.t_end for w in windows])
-    lab = window_labels(log, frame, t_end, window.stride_s, labels)
+    steps = step_times(log) if labels == 'steps' else None
+    lab = window_labels(log, frame, t_end, window.stride_s, labels, steps)
     stride_n = int(round(window.stride_s * window.rate_hz))
     feats, heads = [], []
     for w, ok in zip(windows, lab.valid):
@@ -89,9 +105,31 @@ def prepare_log(log: SensorLog, frame: LocalFrame, window: WindowConfig = Window
             feats.append(f)
             heads.append(h)
     shape = (0, N_FEATURES, window.n_samples)
+    tracked = xy = floor = None
+    if sample_every_s is None and len(windows):
+        n = window.n_samples
+        tracker = HeadingTracker(heading, window, n - stride_n, n)
+        tracked = np.array([tracker.update(w.t_end, w.data) for w in windows])[lab.valid]
+        xy, floor, _ = pseudo_positions(log, frame, t_end[lab.valid] - window.stride_s / 2,
+                                        labels, steps)
     return LogWindows(np.stack(feats) if feats else np.empty(shape, np.float32),
-                    np.array(heads), lab.disp[lab.valid], lab.walking[lab.valid],
-                    log.phone_model)
+                      np.array(heads), lab.disp[lab.valid], lab.walking[lab.valid],
+                      log.phone_model, tracked, xy, floor)
+
+
+def fit_pdr_heading_map(data: list[LogWindows], offset: float,
+                        cell_m: float = 2.0) -> HeadingMap | None:
+    """The heading map of a PDR whose map heading is the tracked phone heading + offset, from
+    the walking windows of prepared logs (None when no log has tracked headings)."""
+    use = [d for d in data if d.tracked_heading is not None and len(d.heading)]
+    if not use:
+        return None
+    err, dist = heading_errors(np.concatenate([d.disp for d in use]),
+                               np.concatenate([d.tracked_heading for d in use]) + offset)
+    walking = np.concatenate([d.walking for d in use])
+    return fit_heading_map(np.concatenate([d.xy for d in use]),
+                           np.concatenate([d.floor for d in use]), err,
+                           np.where(walking, dist, 0.0), cell_m=cell_m)
 
 
 def _early_stopping_split(phones: list[str], fraction: float,
@@ -140,7 +178,8 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
     """
     t_start = time.monotonic()
     data = prepared if prepared is not None else [
-        prepare_log(log, frame, config.window, config.labels, config.sample_every_s)
+        prepare_log(log, frame, config.window, config.labels, config.sample_every_s,
+                    config.heading)
         for log in logs]
     data = [d for d in data if len(d.heading)]
     if not data:
@@ -155,8 +194,62 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
         phone_offsets[phone] = fit_heading_offset(
             np.concatenate([d.heading for d in ds]), np.concatenate([d.disp for d in ds]),
             np.concatenate([d.walking for d in ds]))
+    heading_map = fit_pdr_heading_map(data, offset, config.heading_map_cell_m)
+    members = [_train_member(data, offset, config, i, progress)
+               for i in range(config.n_members)]
+    if config.n_members == 1:
+        state = members[0].state
+    else:  # one state dict, each member's keys under its prefix
+        state = {f'{MEMBER_PREFIX}{i}.{k}': v for i, m in enumerate(members)
+                 for k, v in m.state.items()}
+    first = members[0]
+    meta = {
+        'version': META_VERSION,
+        'kind': 'deep_pdr',
+        'arch': config.arch,
+        'input': config.input,
+        'labels': config.labels,
+        'rp_eps': config.rp_eps,
+        'gate_still': config.gate_still,
+        'in_channels': N_FEATURES,
+        'features': FEATURES,
+        'window': asdict(config.window),
+        'feature_mean': first.mean,
+        'feature_std': first.std,
+        'heading_offset': offset,
+        'phone_heading_offsets': phone_offsets,
+        'heading': config.heading.to_dict(),
+        'heading_map': heading_map.to_dict() if heading_map is not None else None,
+        'var_walk': float(np.mean([m.var_walk for m in members])),
+        'var_still': float(np.mean([m.var_still for m in members])),
+        'n_members': config.n_members,
+        'members': [{'feature_mean': m.mean, 'feature_std': m.std, **m.train}
+                    for m in members],
+        'train': {**first.train, 'seed': config.seed,
+                  'seconds': round(time.monotonic() - t_start, 1)},
+    }
+    progress(f'deep PDR trained in {meta["train"]["seconds"]} s ({config.n_members} '
+             f'network(s), best epochs {[m.train["best_epoch"] for m in members]})')
+    return PdrModel(state_dict=state, meta=meta)
+
+
+@dataclass
+class _Member:
+    state: dict
+    mean: list[float]
+    std: list[float]
+    var_walk: float
+    var_still: float
+    train: dict
+
+
+def _train_member(data: list[LogWindows], offset: float, config: PdrTrainConfig, index: int,
+                  progress: Callable[[str], None]) -> _Member:
+    """One network of the ensemble: member i trains with seed + 1000 i, which also picks the
+    logs its early stopping holds out, so the members average over held-out choices."""
+    seed = config.seed + 1000 * index
     train_idx, val_idx = _early_stopping_split([d.phone for d in data], config.val_fraction,
-                                               config.seed)
+                                               seed)
 
     def stack(idx: list[int]):
         x = np.concatenate([data[i].features for i in idx])
@@ -175,13 +268,13 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
                 torch.from_numpy(a))
 
     tr, va = tensors(x_tr, y_tr, a_tr), tensors(x_va, y_va, a_va)
-    progress(f'deep PDR {config.arch}/{config.input}/{config.labels}: {len(x_tr)} train + '
-             f'{len(x_va)} validation windows ({len(train_idx)} + {len(val_idx)} logs), '
-             f'heading offset {math.degrees(offset):.1f} deg')
-    with _Deterministic(config.seed, config.threads):
+    progress(f'deep PDR {config.arch}/{config.input}/{config.labels} #{index}: {len(x_tr)} '
+             f'train + {len(x_va)} validation windows ({len(train_idx)} + {len(val_idx)} '
+             f'logs), heading offset {math.degrees(offset):.1f} deg')
+    with _Deterministic(seed, config.threads):
         net = build_model(config.arch, config.input, N_FEATURES, config.window.n_samples)
         opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        gen = torch.Generator().manual_seed(config.seed)
+        gen = torch.Generator().manual_seed(seed)
         ce = nn.CrossEntropyLoss()
 
         def run_epoch(x, y, a, train: bool) -> tuple[float, float, float]:
@@ -222,42 +315,24 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
             d_hat, logits = net(model_input(va[0], config.input, config.rp_eps))
         res2 = ((d_hat - va[1]) ** 2).numpy()
         walk_va = a_va.astype(bool)
-    var_walk = float(res2[walk_va].mean() / 2) if walk_va.any() else 0.01
-    var_still = float(res2[~walk_va].mean() / 2) if (~walk_va).any() else 0.0001
-    meta = {
-        'version': META_VERSION,
-        'kind': 'deep_pdr',
-        'arch': config.arch,
-        'input': config.input,
-        'labels': config.labels,
-        'rp_eps': config.rp_eps,
-        'gate_still': config.gate_still,
-        'in_channels': N_FEATURES,
-        'features': FEATURES,
-        'window': asdict(config.window),
-        'feature_mean': [float(v) for v in mean],
-        'feature_std': [float(v) for v in std],
-        'heading_offset': offset,
-        'phone_heading_offsets': phone_offsets,
-        'var_walk': var_walk,
-        'var_still': var_still,
-        'train': {'best_epoch': best[1], 'val_loss': best[0], 'n_train': len(x_tr),
-                  'n_val': len(x_va), 'seed': config.seed,
-                  'seconds': round(time.monotonic() - t_start, 1)},
-    }
-    progress(f'deep PDR trained in {meta["train"]["seconds"]} s (best epoch {best[1]}, '
-             f'val loss {best[0]:.4f})')
-    return PdrModel(state_dict=best[2], meta=meta)
+    return _Member(
+        state=best[2], mean=[float(v) for v in mean], std=[float(v) for v in std],
+        var_walk=float(res2[walk_va].mean() / 2) if walk_va.any() else 0.01,
+        var_still=float(res2[~walk_va].mean() / 2) if (~walk_va).any() else 0.0001,
+        train={'best_epoch': best[1], 'val_loss': best[0], 'n_train': len(x_tr),
+               'n_val': len(x_va), 'member_seed': seed})
 
 
 def fit_weinberg(logs: list[SensorLog], frame: LocalFrame,
-                 base: WeinbergPdrConfig = WeinbergPdrConfig(), progress=print
-                 ) -> WeinbergPdrConfig:
-    """Fit K (median over logs of path length / Weinberg units between landmarks) and the heading
-    offset (pseudo-label displacement bearings vs phone heading) on training logs."""
+                 base: WeinbergPdrConfig = WeinbergPdrConfig(), progress=print,
+                 map_cell_m: float = 2.0) -> WeinbergPdrConfig:
+    """Fit K (median over logs of path length / Weinberg units between landmarks), the heading
+    offset (pseudo-label displacement bearings vs phone heading) and the heading map (of the
+    tracked heading, `base.heading`) on training logs."""
     pdr = WeinbergPdr(base)
     k_logs = []
     headings, disps, walks = [], [], []
+    tracked, xys, floors = [], [], []
     for log in logs:
         windows = windows_from_streams(imu_stream(log), mag_stream(log), base.window)
         lm = landmarks_of(log, frame)
@@ -273,17 +348,28 @@ def fit_weinberg(logs: list[SensorLog], frame: LocalFrame,
         if units_sum > 0:
             k_logs.append(float(np.sum(np.linalg.norm(np.diff(lm.xy, axis=0), axis=1)))
                           / units_sum)
-        labels = window_labels(log, frame, t_end, base.window.stride_s)
+        steps = step_times(log)
+        labels = window_labels(log, frame, t_end, base.window.stride_s, 'steps', steps)
         headings.append(np.array([pdr.phone_heading(w.data) for w in windows])[labels.valid])
         disps.append(labels.disp[labels.valid])
         walks.append(labels.walking[labels.valid])
+        tracker = WeinbergPdr(base).tracker
+        tracked.append(np.array([tracker.update(w.t_end, w.data)
+                                 for w in windows])[labels.valid])
+        xy, floor, _ = pseudo_positions(log, frame, t_mid[labels.valid], 'steps', steps)
+        xys.append(xy)
+        floors.append(floor)
     if not k_logs:
         raise ValueError('fit_weinberg: no steps between landmarks in the training logs')
     k = float(np.median(k_logs))  # median over logs: stairs trials have short 2-D steps
     offset = fit_heading_offset(np.concatenate(headings), np.concatenate(disps),
                                 np.concatenate(walks))
+    err, dist = heading_errors(np.concatenate(disps), np.concatenate(tracked) + offset)
+    heading_map = fit_heading_map(np.concatenate(xys), np.concatenate(floors), err,
+                                  np.where(np.concatenate(walks), dist, 0.0), cell_m=map_cell_m)
     progress(f'Weinberg PDR fit: K = {k:.3f}, heading offset = {math.degrees(offset):.1f} deg '
              f'({len(headings)} logs)')
     return WeinbergPdrConfig(k_weinberg=k, heading_offset=offset, lag_s=base.lag_s,
-                            step_var=base.step_var, window=base.window, steps=base.steps,
-                            fit_info={'n_logs': len(headings), 'k_per_log': k_logs})
+                             step_var=base.step_var, window=base.window, steps=base.steps,
+                             heading=base.heading, heading_map=heading_map.to_dict(),
+                             fit_info={'n_logs': len(headings), 'k_per_log': k_logs})

@@ -16,6 +16,8 @@ import torch
 
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig
+from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig
 from ipin_loc_nodes.core.projection import PathProjector, training_positions
 from ipin_loc_nodes.core.windows import WindowConfig
 from ipin_loc_nodes.data.getsensordata import LogfileError, SensorLog, parse_logfile
@@ -33,6 +35,7 @@ class TrainConfig:
     pdr_input: str = 'raw'  # 'raw' | 'rp'
     pdr_labels: str = 'steps'  # 'steps' | 'constant'
     pdr_epochs: int = 30
+    pdr_members: int = 1  # deep PDR ensemble: networks averaged (seeds seed + 1000 i)
     labelled_fraction: float = 0.15
     wifi_max_epochs: int = 300
     seed: int = 0
@@ -42,6 +45,41 @@ class TrainConfig:
     path_spacing_m: float = 0.5
     integrator_cov_growth: float = 0.02
     heading_bias_sigma_deg: float = 10.0  # the filter's PDR heading-bias state (0: off)
+    heading_source: str = 'gyro'  # both PDRs' phone heading: 'ahrs' | 'gyro' (core.pdr.heading)
+    heading_blend_tau_s: float = 2.0  # gyro heading blended toward the AHRS yaw (0: pure gyro)
+    heading_map_weight: float = 1.0  # the filter's position-dependent heading correction (0: off)
+
+
+# Below these a model is trained anyway, with a warning (the validation split has 26 logs,
+# about 340 landmarks and 70 minutes between first and last landmarks).
+MIN_LOGS = 6  # the deep PDR holds 20 % of the logs out for early stopping
+MIN_LANDMARKS = 60  # the WiFi VAE is labelled by them, the projection walks between them
+MIN_LANDMARKS_PER_FLOOR = 5
+MIN_LABELLED_MINUTES = 10.0  # pseudo-labelled walking time for the deep PDR
+
+
+def training_data_warnings(logs: list[SensorLog], frame) -> list[str]:
+    """What is too little in these training logs, each with its numbers (empty: enough)."""
+    lms = [landmarks_of(log, frame) for log in logs]
+    n_landmarks = sum(len(lm) for lm in lms)
+    minutes = sum(float(lm.t[-1] - lm.t[0]) for lm in lms if len(lm) >= 2) / 60.0
+    out = []
+    if len(logs) < MIN_LOGS:
+        out.append(f"only {len(logs)} training logs (want >= {MIN_LOGS}): the deep PDR's "
+                   'early stopping holds out few or none, and accuracy will vary with the seed')
+    if n_landmarks < MIN_LANDMARKS:
+        out.append(f'only {n_landmarks} landmarks in all training logs (want >= '
+                   f'{MIN_LANDMARKS}): few labelled WiFi scans and training paths')
+    if minutes < MIN_LABELLED_MINUTES:
+        out.append(f'only {minutes:.1f} minutes between first and last landmarks (want >= '
+                   f'{MIN_LABELLED_MINUTES:g}): few pseudo-labelled PDR windows')
+    floors = np.concatenate([lm.floor for lm in lms]) if lms else np.empty(0, int)
+    for floor in sorted(set(floors.tolist())):
+        n = int(np.sum(floors == floor))
+        if n < MIN_LANDMARKS_PER_FLOOR:
+            out.append(f'floor {floor}: only {n} landmarks (want >= {MIN_LANDMARKS_PER_FLOOR}): '
+                       'its paths and WiFi positions are barely known')
+    return out
 
 
 def find_logs(paths: list[str | Path]) -> list[Path]:
@@ -93,6 +131,9 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     timings: dict[str, float] = {}
     frame = frame_for_logs(logs)
     progress(f'[train] {len(logs)} logs, datum {frame.lat0:.5f}, {frame.lon0:.5f}')
+    warnings = training_data_warnings(logs, frame)
+    for w in warnings:
+        progress(f'[train] WARNING: {w}')
     window = WindowConfig()
 
     def timed(name: str, fn):
@@ -103,12 +144,15 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
 
     progress(f'[train] deep PDR ({config.pdr_arch}, {config.pdr_input}, '
              f'{config.pdr_labels} labels)')
+    heading = HeadingConfig(config.heading_source, config.heading_blend_tau_s)
     pdr_cfg = PdrTrainConfig(arch=config.pdr_arch, input=config.pdr_input,
                              labels=config.pdr_labels, epochs=config.pdr_epochs,
-                             seed=config.seed, window=window)
+                             seed=config.seed, window=window, heading=heading,
+                             n_members=config.pdr_members)
     pdr = timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg, progress=progress))
-    progress('[train] classic PDR (Weinberg step length, AHRS heading)')
-    classic = timed('classic_pdr', lambda: fit_weinberg(logs, frame, progress=progress))
+    progress(f'[train] classic PDR (Weinberg step length, {heading.source} heading)')
+    classic = timed('classic_pdr', lambda: fit_weinberg(
+        logs, frame, WeinbergPdrConfig(window=window, heading=heading), progress=progress))
     progress(f'[train] WiFi VAE ({config.labelled_fraction:.0%} labelled scans)')
     wifi_cfg = WifiTrainConfig(labelled_fraction=config.labelled_fraction, seed=config.seed,
                                max_epochs=config.wifi_max_epochs)
@@ -123,6 +167,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     pressures = [pressure_stream(log) for log in logs]
     floor_z = estimate_floor_z([(p.t, p.pascal, lm.t, lm.floor) for p, lm in zip(pressures, lms)])
     fusion = FusionConfig(heading_bias_sigma_deg=config.heading_bias_sigma_deg,
+                          heading_map_weight=config.heading_map_weight,
                           floor=FloorConfig(floor_z=floor_z))
     progress(f'[train] floors {sorted(positions)}, z {floor_z}')
 
@@ -150,6 +195,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
             'classic_pdr': classic.fit_info,
         },
         'train_seconds': timings,
+        'training_warnings': warnings,
     }
     out = save_bundle(out_dir, manifest, components)
     progress(f'[train] wrote {out} in {timings["total"]:.0f} s ({timings})')

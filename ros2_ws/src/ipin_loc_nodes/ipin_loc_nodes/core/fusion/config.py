@@ -40,6 +40,11 @@ class FusionConfig:
         '(deg); 0: position-only filter.')
     heading_bias_walk_deg: float = setting(
         0.5, 'Random walk of the heading bias, standard deviation per sqrt(second) (deg).')
+    heading_map_weight: float = setting(
+        1.0, "Share of the heading map's correction applied: each PDR increment is rotated by "
+        'this times the PDR heading error learned at the current position from the training '
+        'logs (core.fusion.heading_map; the magnetic disturbance of the AHRS yaw is the same '
+        'on every walk through a place); 0: off. Only applies when the filter is given a map.')
     path_sigma_m: float = setting(
         3.0, 'Map-free path constraint: at each output the projection of the state onto the '
         'training paths (PathProjector) updates the filter as a measurement with this standard '
@@ -65,7 +70,8 @@ class FusionConfig:
             raise ValueError(f'gate_probability must be in (0, 1), got {self.gate_probability}')
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
                      'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m',
-                     'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'pressure_delay_s',
+                     'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'heading_map_weight',
+                     'pressure_delay_s',
                      'max_start_distance_m'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')

@@ -81,16 +81,18 @@ class PoseFilter:
     """Streaming PDR + WiFi + barometer fusion; every add returns the poses it completed."""
 
     def __init__(self, config: FusionConfig, t0: float, x0: float, y0: float,
-                 floor0: int, paths=None) -> None:
+                 floor0: int, paths=None, heading_map=None) -> None:
         """paths: a core.projection.PathProjector of the training paths, for the path
         constraint (config.path_sigma_m) and the start check (config.max_start_distance_m,
-        OutsideModelError); None: neither."""
+        OutsideModelError); None: neither. heading_map: a core.fusion.heading_map.HeadingMap
+        of the PDR's heading error by position (config.heading_map_weight); None: none."""
         for name, v in (('t0', t0), ('x0', x0), ('y0', y0)):
             if not math.isfinite(v):
                 raise ValueError(f'{name} must be finite, got {v!r}')
         check_start_in_model_area(paths, float(x0), float(y0), config)
         self.config = config
         self.paths = paths if config.path_sigma_m > 0 else None
+        self.heading_map = heading_map if config.heading_map_weight > 0 else None
         self.t0 = quantize_seconds(float(t0))
         self.floor_tracker = BarometricFloorTracker(int(floor0), self.t0, config.floor)
         self._gate = config.gate_chi2
@@ -266,6 +268,12 @@ class PoseFilter:
                              + cfg.process_noise_per_s * (t - self._t_state))
         if q_odom is not None:
             q = q + (frac - frac_prev) * q_odom
+        if self.heading_map is not None:  # the heading error learned where the state is
+            a = cfg.heading_map_weight * self.heading_map.correction(
+                float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
+                self.floor_tracker.floor)
+            u = np.array([math.cos(a) * u[0] - math.sin(a) * u[1],
+                          math.sin(a) * u[0] + math.cos(a) * u[1]])
         if self.dim_x == DIM_X:
             self.kf.predict(u=u.reshape(DIM_X, 1), Q=q)
         else:  # EKF step: x += R(b) u; F is the Jacobian of that in b

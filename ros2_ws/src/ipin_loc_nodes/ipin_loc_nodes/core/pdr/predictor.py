@@ -15,11 +15,13 @@ import numpy as np
 import torch
 
 from ipin_loc_nodes.core.pdr.features import FEATURES, pdr_features
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
 from ipin_loc_nodes.core.pdr.models import build_model
 from ipin_loc_nodes.core.types import PdrStep
 from ipin_loc_nodes.core.windows import ImuWindow, WindowConfig
 
 META_VERSION = 1  # of the deep PDR's component metadata
+MEMBER_PREFIX = 'm'  # an ensemble's state dict: member i's weights under 'm<i>.'
 
 
 def model_input(x: torch.Tensor, kind: str, eps: float) -> torch.Tensor:
@@ -53,10 +55,31 @@ def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
     if meta.get('features', FEATURES) != FEATURES:
         raise ValueError(f'deep PDR model built for features {meta["features"]!r}, this code '
                          f'computes {FEATURES!r}: retrain it')
-    net = build_model(meta['arch'], meta['input'], int(meta['in_channels']),
-                      WindowConfig(**meta['window']).n_samples)
-    net.load_state_dict(state_dict)  # strict: raises on mismatched weights
+    _build_members(meta, state_dict)  # strict: raises on mismatched weights
     return PdrModel(state_dict=dict(state_dict), meta=dict(meta))
+
+
+def member_states(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[dict]:
+    """The state dict of each network of the (ensemble) model."""
+    n = int(meta.get('n_members', 1))
+    if n == 1:
+        return [state_dict]
+    out = []
+    for i in range(n):
+        prefix = f'{MEMBER_PREFIX}{i}.'
+        out.append({k[len(prefix):]: v for k, v in state_dict.items() if k.startswith(prefix)})
+    return out
+
+
+def _build_members(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[torch.nn.Module]:
+    nets = []
+    for state in member_states(meta, state_dict):
+        net = build_model(meta['arch'], meta['input'], int(meta['in_channels']),
+                          WindowConfig(**meta['window']).n_samples)
+        net.load_state_dict(state)
+        net.eval()
+        nets.append(net)
+    return nets
 
 
 class PdrPredictor:
@@ -70,27 +93,37 @@ class PdrPredictor:
         self.meta = meta
         self.window = WindowConfig(**meta['window'])
         self._stride_n = int(round(self.window.stride_s * self.window.rate_hz))
-        self.net = build_model(meta['arch'], meta['input'], int(meta['in_channels']),
-                               self.window.n_samples)
-        self.net.load_state_dict(model.state_dict)
-        self.net.eval()
-        self._mean = np.asarray(meta['feature_mean'], np.float32)[:, None]
-        self._std = np.asarray(meta['feature_std'], np.float32)[:, None]
+        self.nets = _build_members(meta, model.state_dict)
+        norms = meta.get('members') or [meta]  # each member's own feature normalisation
+        self._norms = [(np.asarray(m['feature_mean'], np.float32)[:, None],
+                        np.asarray(m['feature_std'], np.float32)[:, None]) for m in norms]
         self.heading_offset = float(meta['heading_offset'])
 
-    def predict(self, window_data: np.ndarray) -> PdrStep:
+    def check(self, window_data: np.ndarray) -> np.ndarray:
+        """The window as float32; ValueError when it does not fit the model or is not finite."""
         data = np.asarray(window_data, dtype=np.float32)
         if data.shape != (16, self.window.n_samples):
             raise ValueError(f'window data must have shape (16, {self.window.n_samples}), '
                              f'got {data.shape}')
         if not np.all(np.isfinite(data)):
             raise ValueError('window data has non-finite values (no AHRS orientation?)')
+        return data
+
+    def predict(self, window_data: np.ndarray, heading: float | None = None) -> PdrStep:
+        """The stride's step; `heading` (rad): the phone heading to rotate it with (a
+        `core.pdr.heading.HeadingTracker`'s), default the window's AHRS heading."""
+        data = self.check(window_data)
         feats, h = pdr_features(data, self._stride_n)
-        xn = torch.from_numpy(((feats - self._mean) / self._std).astype(np.float32))[None]
-        with torch.inference_mode():
-            d_hat, logits = self.net(model_input(xn, self.meta['input'], self.meta['rp_eps']))
-            p_walk = float(torch.softmax(logits, dim=1)[0, 1])
-        fwd, left = (float(v) for v in d_hat[0])
+        if heading is not None:
+            h = float(heading)
+        fwd = left = p_walk = 0.0
+        with torch.inference_mode():  # the ensemble's mean displacement and P(walking)
+            for net, (mean, std) in zip(self.nets, self._norms):
+                xn = torch.from_numpy(((feats - mean) / std).astype(np.float32))[None]
+                d_hat, logits = net(model_input(xn, self.meta['input'], self.meta['rp_eps']))
+                p_walk += float(torch.softmax(logits, dim=1)[0, 1]) / len(self.nets)
+                fwd += float(d_hat[0, 0]) / len(self.nets)
+                left += float(d_hat[0, 1]) / len(self.nets)
         if self.meta['gate_still'] and p_walk < 0.5:
             fwd = left = 0.0
         yaw = h + self.heading_offset
@@ -101,3 +134,22 @@ class PdrPredictor:
 
     def predict_many(self, windows: list[ImuWindow] | list[np.ndarray]) -> list[PdrStep]:
         return [self.predict(w.data if isinstance(w, ImuWindow) else w) for w in windows]
+
+    def heading_tracker(self, config: HeadingConfig | None = None) -> HeadingTracker:
+        """A fresh per-log heading tracker over this model's stride samples (the model's
+        heading settings unless `config` is given)."""
+        config = config or HeadingConfig(**self.meta.get('heading', {'source': 'ahrs'}))
+        n = self.window.n_samples
+        return HeadingTracker(config, self.window, n - self._stride_n, n)
+
+
+class StreamingDeepPdr:
+    """The deep PDR of one log: the shared predictor plus the log's heading tracker."""
+
+    def __init__(self, predictor: PdrPredictor, heading: HeadingConfig | None = None) -> None:
+        self.predictor = predictor
+        self.tracker = predictor.heading_tracker(heading)
+
+    def step(self, window: ImuWindow) -> PdrStep:
+        data = self.predictor.check(window.data)  # a rejected window leaves the tracker alone
+        return self.predictor.predict(data, self.tracker.update(window.t_end, data))

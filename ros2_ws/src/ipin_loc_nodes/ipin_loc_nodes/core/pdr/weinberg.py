@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
 from ipin_loc_nodes.core.steps import StepDetectorConfig, detect_steps
 from ipin_loc_nodes.core.types import PdrStep
 from ipin_loc_nodes.core.windows import ACC_NORM_ROW, ImuWindow, WindowConfig, window_heading
@@ -29,6 +30,8 @@ class WeinbergPdrConfig:
     step_var: float = 0.01  # m^2 per step and axis, for PdrStep.var
     window: WindowConfig = WindowConfig()
     steps: StepDetectorConfig = StepDetectorConfig()
+    heading: HeadingConfig = HeadingConfig(source='ahrs')
+    heading_map: dict | None = field(default=None, compare=False)  # HeadingMap.to_dict()
     fit_info: dict = field(default_factory=dict, compare=False)
 
     def to_dict(self) -> dict:
@@ -39,6 +42,7 @@ class WeinbergPdrConfig:
         d = dict(d)
         d['window'] = WindowConfig(**d.get('window', {}))
         d['steps'] = StepDetectorConfig(**d.get('steps', {}))
+        d['heading'] = HeadingConfig(**d.get('heading', {'source': 'ahrs'}))
         return cls(**d)
 
 
@@ -55,6 +59,7 @@ class WeinbergPdr:
         if self._lo < 0:
             raise ValueError(f'window too short for stride + lag: {config}')
         self.n_steps = 0
+        self.tracker = HeadingTracker(config.heading, w, self._lo, self._hi)
 
     def step_units(self, data: np.ndarray) -> tuple[int, float]:
         """Steps counted in this window and their sum of (a_max - a_min) ** 0.25."""
@@ -71,6 +76,6 @@ class WeinbergPdr:
         n, units = self.step_units(window.data)
         self.n_steps += n
         length = self.config.k_weinberg * units
-        yaw = self.phone_heading(window.data) + self.config.heading_offset
+        yaw = self.tracker.update(window.t_end, window.data) + self.config.heading_offset
         return PdrStep(dx=length * math.cos(yaw), dy=length * math.sin(yaw),
                        walking_prob=1.0 if n else 0.0, var=n * self.config.step_var)
