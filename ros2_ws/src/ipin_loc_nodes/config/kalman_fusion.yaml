@@ -29,6 +29,8 @@ kalman_fusion:
     # max_consecutive_gated: 3    # after this many rejections in a row, the next fix is applied
     # heading_bias_sigma_deg: 10.0  # EKF heading-bias state, initial std (deg); 0: off
     # heading_bias_walk_deg: 0.5    # its random walk (deg per sqrt(s))
+    # heading_map_weight: 1.0     # share of the heading map's correction (the PDR heading error
+                                  # learned by position from the training logs); 0: off
     # pressure_delay_s: 0.5       # a barometer sample stamped t counts from t + delay (s), so a
                                   # pose need not wait for the next sample; 0: no delay
     # path_sigma_m: 3.0           # path constraint: the projection of the state onto the

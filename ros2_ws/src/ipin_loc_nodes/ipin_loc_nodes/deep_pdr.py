@@ -16,10 +16,11 @@ from std_msgs.msg import Float32
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig
 from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.node_common import declare, declare_config, load_model, relative, run_node
 
 
 class DeepPdr(Node):
@@ -29,7 +30,10 @@ class DeepPdr(Node):
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.ODOM_FRAME, 'Frame of /pdr/pose.')
-        self.pdr = StreamingDeepPdr(model.deep_pdr())  # this stream's heading tracker
+        predictor = model.deep_pdr()
+        heading = declare_config(self, HeadingConfig, predictor.heading_config(),
+                                 prefix='heading_')
+        self.pdr = StreamingDeepPdr(predictor, heading)  # this stream's heading tracker
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)
         self.last_t = float('-inf')

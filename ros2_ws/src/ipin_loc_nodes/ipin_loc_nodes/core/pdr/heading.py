@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ipin_loc_nodes.core.settings import setting
 from ipin_loc_nodes.core.windows import GYRO, QUAT, WindowConfig, window_heading
 
 SOURCES = ('ahrs', 'gyro')
@@ -32,11 +33,15 @@ SOURCES = ('ahrs', 'gyro')
 
 @dataclass(frozen=True)
 class HeadingConfig:
-    """source: 'ahrs' | 'gyro'; gyro_blend_tau_s: time constant (s) of the blend of the gyro
-    heading toward the AHRS heading (0: pure gyroscope)."""
+    """The PDR's phone heading; each field's description is its node parameter's."""
 
-    source: str = 'gyro'
-    gyro_blend_tau_s: float = 2.0
+    source: str = setting(
+        'gyro', "Phone heading of each stride: 'ahrs' (the AHRS yaw of the stride) or 'gyro' "
+        '(the gyroscope yaw rate in the earth frame integrated from stride to stride, blended '
+        'toward the AHRS yaw); must match the model to reproduce `ipin-loc run --batch`.')
+    gyro_blend_tau_s: float = setting(
+        2.0, "Time constant of the gyro heading's blend toward the AHRS yaw (s); 0: pure "
+        "gyroscope, the absolute offset left to the fusion's heading-bias state.")
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:

@@ -135,10 +135,14 @@ class PdrPredictor:
     def predict_many(self, windows: list[ImuWindow] | list[np.ndarray]) -> list[PdrStep]:
         return [self.predict(w.data if isinstance(w, ImuWindow) else w) for w in windows]
 
+    def heading_config(self) -> HeadingConfig:
+        """The model's heading settings (AHRS for models trained before the gyro heading)."""
+        return HeadingConfig(**self.meta.get('heading', {'source': 'ahrs'}))
+
     def heading_tracker(self, config: HeadingConfig | None = None) -> HeadingTracker:
         """A fresh per-log heading tracker over this model's stride samples (the model's
         heading settings unless `config` is given)."""
-        config = config or HeadingConfig(**self.meta.get('heading', {'source': 'ahrs'}))
+        config = config or self.heading_config()
         n = self.window.n_samples
         return HeadingTracker(config, self.window, n - self._stride_n, n)
 
