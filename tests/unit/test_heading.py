@@ -27,7 +27,11 @@ from ipin_loc_nodes.core.pdr.predictor import (
 from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
 from ipin_loc_nodes.core.windows import GYRO, QUAT, ImuWindow, WindowConfig
 from ipin_loc_nodes.offline.pdr_training import PdrTrainConfig, train_pdr
-from ipin_loc_nodes.offline.training import MIN_LOGS, training_data_warnings
+from ipin_loc_nodes.offline.training import (
+    MIN_LOGS,
+    training_data_warnings,
+    warn_about_training_data,
+)
 from tests.unit.test_deep_pdr import synthetic_logs, synthetic_window
 
 WINDOW = WindowConfig()  # 50 Hz, 1 s windows every 0.5 s
@@ -231,6 +235,9 @@ def test_too_few_logs_or_landmarks_are_warned_with_numbers(sim_dir):
     assert any(f'only 4 training logs (want >= {MIN_LOGS})' in w for w in four)
     assert not any('landmarks in all' in w for w in four)  # 4 logs have enough of them
     assert not any('training logs' in w for w in training_data_warnings(logs * 2, frame))
+    printed = []
+    assert warn_about_training_data(logs[:1], frame, printed.append) == one
+    assert printed == [f'[train] WARNING: {w}' for w in one]
 
 
 def test_the_bundle_records_the_warnings(tiny_bundle):

@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='fraction of WiFi scans whose position the VAE may use (0.15)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs (30)')
+    parser.add_argument('--pdr-members', type=int, default=1, metavar='N',
+                        help='deep PDR ensemble: N networks (seeds seed + 1000 i, each with '
+                        'its own early-stopping logs) whose predictions are averaged (1)')
+    parser.add_argument('--heading', choices=('gyro', 'ahrs'), default='gyro',
+                        help="both PDRs' phone heading: the gyroscope yaw blended toward the "
+                        'AHRS yaw (default), or the AHRS yaw alone')
     parser.add_argument('--exclude', nargs='*', default=[], metavar='PATTERN',
                         help='leave out logs whose file name contains PATTERN '
                         '(e.g. repetition03 for the validation split)')
@@ -32,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.labelled_fraction <= 1.0:
         print('ipin-loc train: --labelled-fraction must be in (0, 1]', file=sys.stderr)
+        return 2
+    if args.pdr_members < 1:
+        print('ipin-loc train: --pdr-members must be >= 1', file=sys.stderr)
         return 2
     try:
         paths = [p for p in find_logs(args.logs)
@@ -42,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config = TrainConfig(pdr_arch='bilstm' if args.pdr == 'lstm' else 'cnn',
                          pdr_input=args.input, pdr_labels=args.labels, pdr_epochs=args.epochs,
-                         labelled_fraction=args.labelled_fraction, seed=args.seed)
+                         labelled_fraction=args.labelled_fraction, seed=args.seed,
+                         pdr_members=args.pdr_members, heading_source=args.heading)
     train_bundle(logs, args.out, config)
     return 0

@@ -82,6 +82,15 @@ def training_data_warnings(logs: list[SensorLog], frame) -> list[str]:
     return out
 
 
+def warn_about_training_data(logs: list[SensorLog], frame,
+                             progress: Callable[[str], None] = print) -> list[str]:
+    """Say at training time what is too little (`[train] WARNING: ...` lines); returns them."""
+    warnings = training_data_warnings(logs, frame)
+    for w in warnings:
+        progress(f'[train] WARNING: {w}')
+    return warnings
+
+
 def find_logs(paths: list[str | Path]) -> list[Path]:
     """Every *.txt under the given folders, plus the given files, sorted, de-duplicated."""
     out: list[Path] = []
@@ -131,9 +140,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     timings: dict[str, float] = {}
     frame = frame_for_logs(logs)
     progress(f'[train] {len(logs)} logs, datum {frame.lat0:.5f}, {frame.lon0:.5f}')
-    warnings = training_data_warnings(logs, frame)
-    for w in warnings:
-        progress(f'[train] WARNING: {w}')
+    warnings = warn_about_training_data(logs, frame, progress)
     window = WindowConfig()
 
     def timed(name: str, fn):
