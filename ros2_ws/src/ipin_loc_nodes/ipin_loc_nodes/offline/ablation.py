@@ -153,12 +153,12 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     no_map, _, _ = _evaluate(loc('deep', 'vae', heading_map=False), val_logs)
     ahrs, _, _ = _evaluate(loc('deep', 'vae', heading_map=False, heading=AHRS), val_logs)
     w_ahrs, _, _ = _evaluate(loc('weinberg', 'vae', heading_map=False, heading=AHRS), val_logs)
-    rows += [AblationRow('heading', 'deep PDR alone with the AHRS heading', ahrs['pdr']),
-             AblationRow('heading', 'Weinberg PDR alone with the AHRS heading', w_ahrs['pdr']),
-             AblationRow('heading', 'full system without the heading map', no_map['projected']),
-             AblationRow('heading', 'full system with the AHRS heading, no heading map',
+    rows += [AblationRow('variant', 'deep PDR alone with the AHRS heading', ahrs['pdr']),
+             AblationRow('variant', 'Weinberg PDR alone with the AHRS heading', w_ahrs['pdr']),
+             AblationRow('variant', 'full system without the heading map', no_map['projected']),
+             AblationRow('variant', 'full system with the AHRS heading, no heading map',
                          ahrs['projected']),
-             AblationRow('heading', 'full system with Weinberg, the AHRS heading, no heading map',
+             AblationRow('variant', 'full system with Weinberg, the AHRS heading, no heading map',
                          w_ahrs['projected'])]
 
     pngs = out / 'trajectories'
