@@ -19,10 +19,13 @@ from std_msgs.msg import Float32
 from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core.pdr.heading import HeadingConfig
+from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
     declare,
+    declare_config,
     declare_qos,
     declare_stale_after,
     guarded_publisher,
@@ -43,7 +46,10 @@ class DeepPdr(Node):
         self.child_frame_id = declare(self, 'child_frame_id', topics.PHONE_FRAME,
                                       'Child frame of /pdr/odom and of the odom transform.')
         self.stride_s = model.window.stride_s  # a step is the displacement over one stride
-        self.predictor = model.deep_pdr()
+        predictor = model.deep_pdr()
+        heading = declare_config(self, HeadingConfig, predictor.heading_config(),
+                                 prefix='heading_')
+        self.pdr = StreamingDeepPdr(predictor, heading)  # this stream's heading tracker
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)
         self.last_t = float('-inf')
@@ -71,7 +77,7 @@ class DeepPdr(Node):
                                   f'{self.last_t:.3f}')
         self.last_t = window.t_end
         try:
-            step = self.predictor.predict(window.data)
+            step = self.pdr.step(window)
         except ValueError as exc:  # e.g. a window without orientation (log without AHRS)
             return self.diag.drop('window_rejected', str(exc))
         pose = self.integrator.step(window.t_end, step)
