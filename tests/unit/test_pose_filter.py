@@ -288,6 +288,34 @@ def test_path_constraint_pulls_a_drifting_track_onto_the_paths():
     assert fuse_events(off, odom)[-1].y == pytest.approx(free[-1].y)
 
 
+def test_path_constraint_lets_go_where_the_paths_are_implausibly_far():
+    """A walk parallel to the only training corridor: 1 m beside it the constraint pulls with
+    its full weight; 3.5 m beside it (between path_hold_m 2 and path_release_m 5) with
+    weight 0.5, i.e. variance path_sigma_m^2 / 0.5; 8 m beside it not at all (counted)."""
+    corridor = {0: np.column_stack([np.arange(-10.0, 80.0, 0.5), np.zeros(180)])}
+    odom = [OdomEvent(k * 0.5, 0.5 * k, 0.0, np.zeros((2, 2))) for k in range(1, 41)]
+    cfg = FusionConfig(path_sigma_m=2.0, path_hold_m=2.0, path_release_m=5.0,
+                       process_noise_per_m=0.0, process_noise_per_s=0.0,
+                       use_odom_covariance=False, initial_sigma_m=1.0)
+
+    def first_pull(y0: float) -> tuple[float, PoseFilter]:
+        paths = PathProjector(corridor, n_neighbours=1, max_distance_m=None)
+        fusion = PoseFilter(cfg, 0.0, 0.0, y0, 0, paths=paths)
+        return fuse_events(fusion, odom)[0].y, fusion
+
+    # One Kalman update of y0 toward 0 with P = 1 and R = 4 / w: y0 * R / (P + R).
+    y, fusion = first_pull(1.0)
+    assert y == pytest.approx(1.0 * 4.0 / 5.0)
+    y, _ = first_pull(3.5)
+    assert y == pytest.approx(3.5 * 8.0 / 9.0)
+    y, fusion = first_pull(8.0)
+    assert y == 8.0
+    assert fusion.counters['path_updates'] == 0
+    assert fusion.counters['path_released'] == fusion.counters['outputs'] > 0
+    with pytest.raises(ValueError, match='path_release_m must be above path_hold_m'):
+        FusionConfig(path_hold_m=5.0, path_release_m=3.0)
+
+
 def test_a_start_far_from_every_training_position_is_refused():
     """A log of another building than the model: the filter refuses to start, naming the
     distance and the setting; 0 turns the check off; without paths there is nothing to check."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ipin_loc_nodes.core.projection import PathProjector, training_positions
+from ipin_loc_nodes.core.projection import PathProjector, let_go_weight, training_positions
 from ipin_loc_nodes.core.types import MapPose
 
 
@@ -15,7 +15,8 @@ def line(x0, x1, y, step):
 
 
 def test_projection_lands_on_a_training_path():
-    projector = PathProjector({0: line(0.0, 50.0, 0.0, 0.5)}, n_neighbours=3)
+    projector = PathProjector({0: line(0.0, 50.0, 0.0, 0.5)}, n_neighbours=3,
+                              release_distance_m=None)
     x, y = projector.project(1.0, 10.2, 3.0, 0)
     assert y == pytest.approx(0.0, abs=1e-12)
     assert x == pytest.approx(10.2, abs=0.3)
@@ -26,8 +27,10 @@ def test_projection_lands_on_a_training_path():
 def test_the_guard_keeps_two_paths_apart():
     # Two corridors 5.8 m apart; a point between them, slightly nearer the south one.
     paths = {0: np.concatenate([line(0.0, 20.0, 0.0, 2.0), line(0.0, 20.0, 5.8, 2.0)])}
-    blended = PathProjector(paths, n_neighbours=4, max_spread_m=100.0).project(0, 10.0, 2.8, 0)
-    guarded = PathProjector(paths, n_neighbours=4, max_spread_m=3.0).project(0, 10.0, 2.8, 0)
+    blended = PathProjector(paths, n_neighbours=4, max_spread_m=100.0,
+                            release_distance_m=None).project(0, 10.0, 2.8, 0)
+    guarded = PathProjector(paths, n_neighbours=4, max_spread_m=3.0,
+                            release_distance_m=None).project(0, 10.0, 2.8, 0)
     assert 1.0 < blended[1] < 4.8  # no man's land between the corridors
     assert guarded[1] == pytest.approx(0.0, abs=1e-12)
     assert guarded[0] == pytest.approx(10.0, abs=1e-9)  # symmetric neighbours at 8 and 12
@@ -42,6 +45,31 @@ def test_other_floor_and_far_points_pass_through():
     pose = projector.project_pose(MapPose(4.0, 3.0, 1.0, 0, cov))
     assert (pose.t, pose.x, pose.y, pose.floor) == (4.0, 3.0, 0.0, 0)
     assert pose.cov is cov  # time, floor and covariance pass through
+
+
+def test_let_go_weight_is_one_then_a_raised_cosine_then_zero():
+    assert let_go_weight(0.0, 1.5, 4.0) == 1.0
+    assert let_go_weight(1.5, 1.5, 4.0) == 1.0
+    assert let_go_weight(2.75, 1.5, 4.0) == pytest.approx(0.5)  # half way
+    assert let_go_weight(1.5 + 2.5 / 3, 1.5, 4.0) == pytest.approx(0.75)  # cos(pi / 3) = 0.5
+    assert let_go_weight(4.0, 1.5, 4.0) == 0.0
+    assert let_go_weight(40.0, 1.5, 4.0) == 0.0
+    assert let_go_weight(40.0, 1.5, None) == 1.0  # no let-go
+
+
+def test_projection_lets_go_of_estimates_far_from_every_path():
+    """An estimate 1 m off the corridor snaps onto it; 2.75 m off it moves half way; 5 m off
+    (a corridor nobody walked in training) it stays where it is, counted as unprojected."""
+    projector = PathProjector({0: line(0.0, 50.0, 0.0, 0.5)}, n_neighbours=1,
+                              hold_distance_m=1.5, release_distance_m=4.0)
+    assert projector.project(0, 10.0, 1.0, 0) == (10.0, 0.0)
+    assert projector.project(0, 10.0, 2.75, 0) == pytest.approx((10.0, 1.375))
+    assert projector.project(0, 10.0, -5.0, 0) == (10.0, -5.0)
+    assert (projector.projected, projector.unprojected) == (2, 1)
+    assert projector.snap(10.0, -5.0, 0) == (10.0, 0.0, 5.0)  # the snap itself has no let-go
+    assert projector.snap(10.0, -5.0, 3) is None  # a floor without positions
+    with pytest.raises(ValueError, match='release_distance_m > hold_distance_m'):
+        PathProjector({0: line(0.0, 5.0, 0.0, 1.0)}, hold_distance_m=4.0, release_distance_m=2.0)
 
 
 def test_distance_to_paths_is_to_the_nearest_position_of_any_floor():

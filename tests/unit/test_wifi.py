@@ -25,6 +25,7 @@ from ipin_loc_nodes.core.wifi.features import (
     coverage,
 )
 from ipin_loc_nodes.core.wifi.knn import KnnLocator
+from ipin_loc_nodes.core.wifi.novelty import LATENTS_KEY, NoveltyConfig
 from ipin_loc_nodes.core.wifi.vae import VaeLocator, load_wifi
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.landmarks import frame_for_logs, interpolate_constant_speed, landmarks_of
@@ -222,6 +223,39 @@ def test_save_load_round_trip_gives_identical_fixes(tiny_model, sim):
         np.testing.assert_array_equal(fa.cov, fb.cov)
     with pytest.raises(ValueError, match='not a wifi_vae model'):
         load_wifi(state, {**meta, 'format': 'something else'})
+
+
+def test_novel_scans_get_an_inflated_covariance_or_are_rejected(tiny_model, sim):
+    """The novelty reference is the held-out logs' 90 % quantile; a scan unlike every training
+    scan (every known AP at -30 dBm) gets sigma x ratio, or is rejected and counted; a model
+    without the novelty record (older bundles) locates as before, unscored."""
+    _, test, _ = sim
+    meta = tiny_model.meta['novelty']
+    assert meta['reference'] == pytest.approx(meta['held_out_score_quantiles']['0.9'])
+    assert meta['n_train'] == len(tiny_model.novelty_latents) > 100
+    state, old_meta = tiny_model.model_state()
+    state.pop(LATENTS_KEY)
+    old_meta.pop('novelty')
+    old = VaeLocator(load_wifi(state, old_meta))
+    assert old.scorer is None
+    keep = VaeLocator(tiny_model, NoveltyConfig(novelty_power=1.0, novelty_reject_ratio=0.0))
+    ratios = []
+    for s in test[0].wifi:
+        fix, plain = keep.locate(s), old.locate(s)
+        if not fix.valid:
+            continue
+        assert math.isnan(plain.novelty) and (fix.x, fix.y) == (plain.x, plain.y)
+        ratios.append(fix.novelty)
+        np.testing.assert_allclose(fix.cov, plain.cov * max(1.0, fix.novelty) ** 2)
+    assert np.median(ratios) < 1.5  # another walk of the same building: in distribution
+    odd = scan(9.0, *[(b, -30.0) for b in tiny_model.vocab.bssids])
+    fix = keep.locate(odd)
+    assert fix.valid and fix.novelty > 3.0
+    np.testing.assert_allclose(fix.cov, old.locate(odd).cov * fix.novelty**2)
+    strict = VaeLocator(tiny_model, NoveltyConfig(novelty_reject_ratio=fix.novelty - 0.1))
+    rejected = strict.locate(odd)
+    assert not rejected.valid and rejected.novelty == pytest.approx(fix.novelty)
+    assert strict.novelty_rejected == 1 and keep.novelty_rejected == 0
 
 
 def test_config_rejects_bad_values():

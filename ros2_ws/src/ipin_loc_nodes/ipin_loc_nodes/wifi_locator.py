@@ -15,8 +15,9 @@ from std_msgs.msg import String
 from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.node_common import declare, declare_config, load_model, relative, run_node
 
 
 class WifiLocator(Node):
@@ -27,11 +28,12 @@ class WifiLocator(Node):
                               'Wall seconds without a scan after which /wifi is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /wifi/pose.')
         self.frame = model.frame
-        self.locator = model.vae_locator()
+        self.locator = model.vae_locator(declare_config(self, NoveltyConfig))
         self.invalid = 0
 
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)
         self.diag.extra['invalid fixes'] = lambda: self.invalid
+        self.diag.extra['fixes rejected as novel'] = lambda: self.locator.novelty_rejected
         self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.WIFI_POSE),
                                          qos.STREAM)
         self.diag.watch_publisher(topics.WIFI_POSE, self.pub)

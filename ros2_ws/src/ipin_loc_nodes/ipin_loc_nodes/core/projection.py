@@ -25,11 +25,18 @@ class PathProjector:
     side by side (or the two ends of a U-turn) are not blended into a point between them that
     nobody walked. Estimates on a floor without positions, or farther than max_distance_m from
     every position (None: no limit), are returned unchanged and counted in `unprojected`.
+
+    Let-go: an estimate farther from the nearest position than is plausible for one on a
+    training path is probably on a route not walked in training; snapping it onto the nearest
+    training path would move it onto the wrong corridor. The estimate moves by let_go_weight of
+    that distance (1 up to hold_distance_m, 0 from release_distance_m on, smooth in between)
+    times the way to its snapped point; release_distance_m None: no let-go.
     """
 
     def __init__(self, positions_by_floor: dict[int, np.ndarray], n_neighbours: int = 3,
                  max_spread_m: float = 3.0, max_distance_m: float | None = None,
-                 power: float = 1.0) -> None:
+                 power: float = 1.0, hold_distance_m: float = 1.5,
+                 release_distance_m: float | None = 4.0) -> None:
         if n_neighbours < 1:
             raise ValueError(f'n_neighbours must be >= 1, got {n_neighbours}')
         if not max_spread_m >= 0 or (max_distance_m is not None and not max_distance_m > 0):
@@ -38,6 +45,12 @@ class PathProjector:
         self.max_spread_m = float(max_spread_m)
         self.max_distance_m = None if max_distance_m is None else float(max_distance_m)
         self.power = float(power)
+        if release_distance_m is not None and not release_distance_m > hold_distance_m >= 0:
+            raise ValueError('need release_distance_m > hold_distance_m >= 0, got '
+                             f'{release_distance_m}, {hold_distance_m}')
+        self.hold_distance_m = float(hold_distance_m)
+        self.release_distance_m = None if release_distance_m is None else float(
+            release_distance_m)
         self.positions: dict[int, np.ndarray] = {}
         for floor, xy in positions_by_floor.items():
             arr = np.asarray(xy, dtype=float).reshape(-1, 2)
@@ -49,27 +62,39 @@ class PathProjector:
         self.projected = 0
         self.unprojected = 0
 
-    def project(self, t: float, x: float, y: float, floor: int) -> tuple[float, float]:
+    def snap(self, x: float, y: float, floor: int) -> tuple[float, float, float] | None:
+        """(px, py, distance to the nearest position): the IDW mean of the nearest positions of
+        `floor`, without let-go; None on a floor without positions or beyond max_distance_m."""
         tree = self._trees.get(int(floor))
         if tree is None:
-            self.unprojected += 1
-            return float(x), float(y)
+            return None
         k = min(self.n_neighbours, tree.n)
         dist, idx = tree.query([x, y], k=k)
         dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        if self.max_distance_m is not None and dist[0] > self.max_distance_m:
-            self.unprojected += 1
-            return float(x), float(y)
+        nearest = float(dist[0])
+        if self.max_distance_m is not None and nearest > self.max_distance_m:
+            return None
         pts = self.positions[int(floor)][idx]
         near = np.linalg.norm(pts - pts[0], axis=1) <= self.max_spread_m
         pts, dist = pts[near], dist[near]
         if dist[0] < 1e-9:
-            self.projected += 1
-            return float(pts[0, 0]), float(pts[0, 1])
+            return float(pts[0, 0]), float(pts[0, 1]), nearest
         w = 1.0 / dist**self.power
         px, py = (w @ pts) / w.sum()
+        return float(px), float(py), nearest
+
+    def project(self, t: float, x: float, y: float, floor: int) -> tuple[float, float]:
+        snapped = self.snap(x, y, floor)
+        w = 0.0 if snapped is None else let_go_weight(snapped[2], self.hold_distance_m,
+                                                       self.release_distance_m)
+        if w <= 0.0:
+            self.unprojected += 1
+            return float(x), float(y)
         self.projected += 1
-        return float(px), float(py)
+        px, py, _ = snapped
+        if w >= 1.0:
+            return px, py
+        return float(x + w * (px - x)), float(y + w * (py - y))
 
     def project_pose(self, pose: MapPose) -> MapPose:
         """The pose moved onto the paths; time, floor and covariance pass through."""
@@ -85,7 +110,9 @@ class PathProjector:
     # --- persistence: plain arrays (a model bundle stores them) --------------------------
     def config_dict(self) -> dict:
         return {'n_neighbours': self.n_neighbours, 'max_spread_m': self.max_spread_m,
-                'max_distance_m': self.max_distance_m, 'power': self.power}
+                'max_distance_m': self.max_distance_m, 'power': self.power,
+                'hold_distance_m': self.hold_distance_m,
+                'release_distance_m': self.release_distance_m}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """{'floor_<n>': (N, 2) positions}, for np.savez (names stay valid for negative n)."""
@@ -99,6 +126,16 @@ class PathProjector:
                 raise ValueError(f'unexpected array {name!r} (want {ARRAY_PREFIX}<floor>)')
             by_floor[int(name[len(ARRAY_PREFIX):])] = np.asarray(arrays[name])
         return cls(by_floor, **config)
+
+
+def let_go_weight(distance_m: float, hold_m: float, release_m: float | None) -> float:
+    """Weight of a pull toward the training paths at this distance from them: 1 up to hold_m,
+    0 from release_m on, a raised cosine in between (release_m None: always 1)."""
+    if release_m is None or distance_m <= hold_m:
+        return 1.0
+    if distance_m >= release_m:
+        return 0.0
+    return 0.5 * (1.0 + math.cos(math.pi * (distance_m - hold_m) / (release_m - hold_m)))
 
 
 def training_positions(segments, spacing_m: float = 0.5) -> dict[int, np.ndarray]:

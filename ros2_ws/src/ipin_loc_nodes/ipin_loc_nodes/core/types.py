@@ -46,7 +46,9 @@ class WifiFix:
 
     t: scan time (s); x, y: metres; floor: most probable floor; cov: (2, 2) m^2, calibrated;
     floor_prob: probability of each floor seen in training. valid=False (fewer than the
-    model's minimum of known APs): the fix must not be used, x, y and cov are NaN.
+    model's minimum of known APs, or rejected as unlike every training scan): the fix must not
+    be used, x, y and cov are NaN. novelty: the scan's novelty ratio (core.wifi.novelty; NaN:
+    not scored).
     """
 
     t: float
@@ -57,6 +59,7 @@ class WifiFix:
     valid: bool
     floor_prob: dict[int, float]
     n_known_aps: int = 0
+    novelty: float = math.nan
 
     @classmethod
     def invalid(cls, t: float, n_known_aps: int) -> WifiFix:

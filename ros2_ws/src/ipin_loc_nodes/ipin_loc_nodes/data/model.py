@@ -18,6 +18,7 @@ from ipin_loc_nodes.core.pdr.integrator import PdrIntegrator
 from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig
 from ipin_loc_nodes.core.projection import PathProjector
 from ipin_loc_nodes.core.wifi.knn import KnnLocator
+from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.core.windows import WindowConfig
 from ipin_loc_nodes.data.model_bundle import MANIFEST, Bundle, BundleError, load_bundle
 
@@ -72,11 +73,14 @@ class Model:
         return self._build('classic_pdr',
                            lambda comp: WeinbergPdrConfig.from_dict(comp.meta['config']))
 
-    def vae_locator(self):
+    def vae_locator(self, novelty: NoveltyConfig = NoveltyConfig()):
+        """The VAE locator; `novelty` sets how the scan novelty score (when the bundle has
+        one) inflates or rejects fixes."""
         from ipin_loc_nodes.core.wifi.vae import VaeLocator, load_wifi  # on purpose (torch)
 
         single_thread_inference()
-        return self._build('wifi', lambda comp: VaeLocator(load_wifi(comp.state, comp.meta)))
+        return self._build('wifi', lambda comp: VaeLocator(load_wifi(comp.state, comp.meta),
+                                                           novelty))
 
     def knn_locator(self) -> KnnLocator:
         return self._build('knn', lambda comp: KnnLocator.from_arrays(_arrays(comp), comp.meta))

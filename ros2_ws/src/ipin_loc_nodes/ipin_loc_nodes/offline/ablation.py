@@ -65,7 +65,21 @@ def _variant_bundle(base: Bundle, out_dir: Path, train_logs: list[SensorLog], v:
     return save_bundle(out_dir, manifest, comps)
 
 
-def _evaluate(loc: Localizer, val_logs: list[SensorLog]):
+def localizer(model: Model, pdr: str, wifi: str, paths: bool = True,
+              bias: bool = True) -> Localizer:
+    """One configuration of the ablation: paths=False turns the path constraint off,
+    bias=False the heading-bias state."""
+    loc_ = Localizer.from_model(model, pdr, wifi)
+    if not paths:
+        loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
+    if not bias:
+        loc_.fusion = dataclasses.replace(loc_.fusion, heading_bias_sigma_deg=0.0)
+    return loc_
+
+
+def evaluate_logs(loc: Localizer, val_logs: list[SensorLog]):
+    """(pooled stats per stage, per-log stage errors, batch results) of `loc` on the logs,
+    each run with its first landmark only."""
     per_log, results = [], []
     for log in val_logs:
         res = run_batch(loc, log.without_landmarks())
@@ -89,17 +103,12 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     rows: list[AblationRow] = []
 
     def loc(pdr: str, wifi: str, paths: bool = True, bias: bool = True) -> Localizer:
-        loc_ = Localizer.from_model(model, pdr, wifi)
-        if not paths:
-            loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
-        if not bias:
-            loc_.fusion = dataclasses.replace(loc_.fusion, heading_bias_sigma_deg=0.0)
-        return loc_
+        return localizer(model, pdr, wifi, paths, bias)
 
     progress('[ablate] classic pipeline (Weinberg PDR + kNN fingerprinting)')
-    classic, _, _ = _evaluate(loc('weinberg', 'knn', paths=False, bias=False), val_logs)
-    classic_paths, _, _ = _evaluate(loc('weinberg', 'knn', bias=False), val_logs)
-    classic_full, _, _ = _evaluate(loc('weinberg', 'knn'), val_logs)
+    classic, _, _ = evaluate_logs(loc('weinberg', 'knn', paths=False, bias=False), val_logs)
+    classic_paths, _, _ = evaluate_logs(loc('weinberg', 'knn', bias=False), val_logs)
+    classic_full, _, _ = evaluate_logs(loc('weinberg', 'knn'), val_logs)
     rows += [AblationRow('classic', 'Weinberg PDR alone', classic['pdr']),
              AblationRow('classic', 'kNN WiFi alone', classic['wifi']),
              AblationRow('classic', 'KF (Weinberg + kNN)', classic['kf']),
@@ -110,9 +119,9 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
                  classic_full['projected'])]
 
     progress(f'[ablate] deep pipeline ({BASE.name} + WiFi VAE)')
-    deep, _, _ = _evaluate(loc('deep', 'vae', paths=False, bias=False), val_logs)
-    deep_paths, _, _ = _evaluate(loc('deep', 'vae', bias=False), val_logs)
-    full, per_log, results = _evaluate(loc('deep', 'vae'), val_logs)
+    deep, _, _ = evaluate_logs(loc('deep', 'vae', paths=False, bias=False), val_logs)
+    deep_paths, _, _ = evaluate_logs(loc('deep', 'vae', bias=False), val_logs)
+    full, per_log, results = evaluate_logs(loc('deep', 'vae'), val_logs)
     rows += [AblationRow('deep', f'deep PDR alone ({BASE.name})', deep['pdr']),
              AblationRow('deep', 'WiFi VAE alone', deep['wifi']),
              AblationRow('deep', 'KF (deep PDR + VAE)', deep['kf']),
@@ -122,10 +131,10 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
              AblationRow('deep', '+ heading-bias state (EKF): KF alone', full['kf']),
              AblationRow('deep', '+ heading-bias state (EKF) + projection: full system',
                  full['projected'])]
-    mixed, _, _ = _evaluate(loc('deep', 'knn'), val_logs)
+    mixed, _, _ = evaluate_logs(loc('deep', 'knn'), val_logs)
     rows.append(AblationRow('mixed', 'full system with kNN instead of the VAE',
                             mixed['projected']))
-    mixed, _, _ = _evaluate(loc('weinberg', 'vae'), val_logs)
+    mixed, _, _ = evaluate_logs(loc('weinberg', 'vae'), val_logs)
     rows.append(AblationRow('mixed', 'full system with Weinberg instead of the deep PDR',
                     mixed['projected']))
 
@@ -137,7 +146,7 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     for v in VARIANTS:
         vdir = _variant_bundle(base, out / f'model_{v.arch}_{v.input}_{v.labels}',
                                train_logs, v, config, progress)
-        stats, _, _ = _evaluate(Localizer.from_model(Model.load(vdir), 'deep', 'vae'),
+        stats, _, _ = evaluate_logs(Localizer.from_model(Model.load(vdir), 'deep', 'vae'),
                                 val_logs)
         rows += [AblationRow('variant', f'deep PDR alone ({v.name})', stats['pdr']),
                  AblationRow('variant', f'full system with {v.name}', stats['projected'])]

@@ -39,6 +39,8 @@ class TrainConfig:
     projection_neighbours: int = 3
     projection_spread_m: float = 3.0
     projection_max_distance_m: float = 5.0  # farther from every training position: unchanged
+    projection_hold_m: float = 1.5  # let-go: full snap up to here from the nearest position,
+    projection_release_m: float = 4.0  # none from here on (core.projection.let_go_weight)
     path_spacing_m: float = 0.5
     integrator_cov_growth: float = 0.02
     heading_bias_sigma_deg: float = 10.0  # the filter's PDR heading-bias state (0: off)
@@ -119,7 +121,9 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     lms = [landmarks_of(log, frame) for log in logs]
     positions = training_positions([(lm.xy, lm.floor) for lm in lms], config.path_spacing_m)
     projector = PathProjector(positions, config.projection_neighbours,
-                              config.projection_spread_m, config.projection_max_distance_m)
+                              config.projection_spread_m, config.projection_max_distance_m,
+                              hold_distance_m=config.projection_hold_m,
+                              release_distance_m=config.projection_release_m)
     pressures = [pressure_stream(log) for log in logs]
     floor_z = estimate_floor_z([(p.t, p.pascal, lm.t, lm.floor) for p, lm in zip(pressures, lms)])
     fusion = FusionConfig(heading_bias_sigma_deg=config.heading_bias_sigma_deg,

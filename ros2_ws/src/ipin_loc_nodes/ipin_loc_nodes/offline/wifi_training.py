@@ -27,6 +27,7 @@ from ipin_loc_nodes.core.wifi.features import (
     coverage,
 )
 from ipin_loc_nodes.core.wifi.knn import KnnLocator
+from ipin_loc_nodes.core.wifi.novelty import NoveltyScorer
 from ipin_loc_nodes.core.wifi.vae import (
     META_FORMAT,
     SAMPLE_SEED,
@@ -157,6 +158,10 @@ class WifiTrainConfig:
     n_latent_samples: int = 32
     min_known_aps: int = DEFAULT_MIN_KNOWN_APS
     min_ap_scans: int = 2  # an AP enters the vocabulary when heard in this many scans
+    # Novelty score (core.wifi.novelty): mean latent distance to this many nearest training
+    # scans, over its quantile on the held-out logs' scans.
+    novelty_k: int = 3
+    novelty_quantile: float = 0.9
     threads: int = 1  # a tiny MLP: more intra-op threads only add sync cost on shared cores
 
     def __post_init__(self) -> None:
@@ -288,6 +293,11 @@ def train_wifi_vae(logs: Sequence[SensorLog], frame: LocalFrame,
     val_pred = predict_scans(net, x_val, eps_val, xy_mean, xy_scale)
     calibration = calibrate_covariance(val_pred.xy - val.xy, val_pred.raw_cov)
     cov1, cov2 = coverage(val_pred.xy - val.xy, calibration.apply(val_pred.raw_cov))
+    train_latents = predict_scans(net, x_all, eps_val, xy_mean, xy_scale).latent
+    x_held = torch.from_numpy(vocab.normalise(vocab.matrix(table.subset(is_val & usable).scans)))
+    scorer, novelty_stats = NoveltyScorer.fit(
+        train_latents, predict_scans(net, x_held, eps_val, xy_mean, xy_scale).latent,
+        cfg.novelty_k, cfg.novelty_quantile)
     seconds = time.perf_counter() - t_start
     say(f'wifi_vae: best epoch {best[1]} (held-out error {best[0]:.2f} m), calibration '
         f'scale {calibration.scale:.3g} base {math.sqrt(calibration.base_var_m2):.2f} m, '
@@ -301,6 +311,7 @@ def train_wifi_vae(logs: Sequence[SensorLog], frame: LocalFrame,
         'xy_mean': [float(v) for v in xy_mean],
         'xy_scale': xy_scale,
         'calibration': calibration.to_dict(),
+        'novelty': scorer.meta(**novelty_stats),
         'min_known_aps': cfg.min_known_aps,
         'n_latent_samples': cfg.n_latent_samples,
         'frame': frame.to_dict(),
@@ -313,7 +324,7 @@ def train_wifi_vae(logs: Sequence[SensorLog], frame: LocalFrame,
                      'val_logs': [logs[i].path for i in np.flatnonzero(val_logs)],
                      'history': history},
     }
-    return WifiModel(net, meta)
+    return WifiModel(net, meta, train_latents)
 
 
 def fit_knn(logs: Sequence[SensorLog], frame: LocalFrame, k: int = 5,

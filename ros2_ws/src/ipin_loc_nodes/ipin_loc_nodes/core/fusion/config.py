@@ -45,6 +45,14 @@ class FusionConfig:
         'training paths (PathProjector) updates the filter as a measurement with this standard '
         'deviation per axis (m), so heading drift cannot carry the state off the walkable '
         'paths; 0: off. Only applies when the filter is given paths.')
+    path_hold_m: float = setting(
+        2.0, 'Let-go of the path constraint: up to this distance (m) from the nearest training '
+        'position the constraint has its full weight; beyond it the weight falls smoothly '
+        '(raised cosine) to 0 at path_release_m, where the state is likely on a route not '
+        'walked in training and is left to the PDR and WiFi.')
+    path_release_m: float = setting(
+        5.0, 'Distance (m) from the nearest training position from which on the path '
+        'constraint no longer applies (see path_hold_m); 0: no let-go.')
     pressure_delay_s: float = setting(
         0.5, 'The barometer is applied this late (s): a sample stamped t counts from '
         't + delay on. Longer than the longest gap between barometer samples, it lets the '
@@ -66,9 +74,12 @@ class FusionConfig:
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
                      'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m',
                      'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'pressure_delay_s',
-                     'max_start_distance_m'):
+                     'max_start_distance_m', 'path_hold_m', 'path_release_m'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
+        if self.path_release_m and not self.path_release_m > self.path_hold_m:
+            raise ValueError('path_release_m must be above path_hold_m (or 0: no let-go), got '
+                             f'{self.path_release_m} <= {self.path_hold_m}')
         if self.max_consecutive_gated < 0:
             raise ValueError('max_consecutive_gated must be >= 0')
 

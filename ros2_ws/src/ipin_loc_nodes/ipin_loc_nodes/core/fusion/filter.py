@@ -35,6 +35,7 @@ from ipin_loc_nodes.core.fusion.events import (
     sort_events,
 )
 from ipin_loc_nodes.core.fusion.floor import BarometricFloorTracker
+from ipin_loc_nodes.core.projection import let_go_weight
 from ipin_loc_nodes.core.types import MapPose
 
 STATE_X = 0  # east (m), map frame
@@ -116,7 +117,7 @@ class PoseFilter:
         self.counters = dict.fromkeys(
             ('odom', 'odom_before_start', 'wifi', 'wifi_applied', 'wifi_gated', 'wifi_forced',
              'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs', 'late_same_stamp',
-             'path_updates'), 0)
+             'path_updates', 'path_released'), 0)
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -306,13 +307,20 @@ class PoseFilter:
 
     def _constrain_to_paths(self, t: float) -> None:
         """Pull the state toward the nearest training paths of its floor (a measurement of
-        the projected position); nothing where the projector leaves the state unchanged."""
-        before = self.paths.unprojected
-        px, py = self.paths.project(t, float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
-                                    self.floor_tracker.floor)
-        if self.paths.unprojected != before:
+        the snapped position, variance path_sigma_m^2 / let_go_weight of the distance to the
+        paths); nothing where the state is too far from every path (a route not walked in
+        training) or the projector has no position."""
+        cfg = self.config
+        snapped = self.paths.snap(float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
+                                  self.floor_tracker.floor)
+        if snapped is None:
             return
-        self.kf.update(np.array([[px], [py]]), R=np.eye(DIM_Z) * self.config.path_sigma_m**2)
+        px, py, distance = snapped
+        w = let_go_weight(distance, cfg.path_hold_m, cfg.path_release_m or None)
+        if w <= 0.0:
+            self.counters['path_released'] += 1
+            return
+        self.kf.update(np.array([[px], [py]]), R=np.eye(DIM_Z) * cfg.path_sigma_m**2 / w)
         self.counters['path_updates'] += 1
 
     def _output(self, t: float) -> MapPose:

@@ -11,7 +11,8 @@ lives in `offline.wifi_training`.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -21,6 +22,7 @@ from ipin_loc_msgs_py.wifi_scan import WifiScan
 
 from ipin_loc_nodes.core.types import WifiFix
 from ipin_loc_nodes.core.wifi.features import ApVocabulary, CovCalibration
+from ipin_loc_nodes.core.wifi.novelty import LATENTS_KEY, NoveltyConfig, NoveltyScorer, inflate
 
 META_FORMAT = 'ipin-loc wifi_vae 1'
 SAMPLE_SEED = 1234  # the fixed latent samples of the covariance: same fixes on every load
@@ -49,14 +51,24 @@ class WifiVae(nn.Module):
 @dataclass
 class WifiModel:
     """A trained locator: the network's state dict and JSON-able meta (vocabulary, floors,
-    position normalisation, calibration, config, training record)."""
+    position normalisation, calibration, config, training record, novelty reference), and the
+    latents of the training scans the novelty score compares with (None: bundles before it)."""
 
     net: WifiVae
     meta: dict
+    novelty_latents: np.ndarray | None = None
 
     def model_state(self) -> tuple[dict[str, torch.Tensor], dict]:
-        return {k: v.detach().clone() for k, v in self.net.state_dict().items()}, copy.deepcopy(
-            self.meta)
+        state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+        if self.novelty_latents is not None:
+            state[LATENTS_KEY] = torch.from_numpy(np.asarray(self.novelty_latents, np.float32))
+        return state, copy.deepcopy(self.meta)
+
+    def novelty_scorer(self) -> NoveltyScorer | None:
+        """The fitted novelty score, or None for a bundle trained without one."""
+        if self.novelty_latents is None or 'novelty' not in self.meta:
+            return None
+        return NoveltyScorer.from_meta(self.novelty_latents, self.meta['novelty'])
 
     @property
     def vocab(self) -> ApVocabulary:
@@ -73,10 +85,13 @@ def load_wifi(state_dict: dict[str, torch.Tensor], meta: dict) -> WifiModel:
         raise ValueError(f'not a wifi_vae model: format {meta.get("format")!r}, '
                          f'expected {META_FORMAT!r}')
     arch = meta['arch']
+    state = dict(state_dict)
+    latents = state.pop(LATENTS_KEY, None)
     net = WifiVae(arch['n_aps'], arch['n_floors'], arch['latent_dim'], arch['hidden'])
-    net.load_state_dict(state_dict)  # raises on missing, unexpected or mis-shaped tensors
+    net.load_state_dict(state)  # raises on missing, unexpected or mis-shaped tensors
     net.eval()
-    return WifiModel(net, copy.deepcopy(meta))
+    return WifiModel(net, copy.deepcopy(meta),
+                     None if latents is None else latents.double().numpy())
 
 
 @dataclass(frozen=True)
@@ -84,6 +99,7 @@ class ScanPredictions:
     xy: np.ndarray  # (N, 2) metres
     floor_prob: np.ndarray  # (N, F)
     raw_cov: np.ndarray  # (N, 2, 2) m^2, before calibration
+    latent: np.ndarray  # (N, L) the encoder's latent means
 
 
 def predict_scans(net: WifiVae, x: torch.Tensor, eps: torch.Tensor, xy_mean: np.ndarray,
@@ -98,13 +114,16 @@ def predict_scans(net: WifiVae, x: torch.Tensor, eps: torch.Tensor, xy_mean: np.
         raw_cov = torch.einsum('nki,nkj->nij', dev, dev) / max(eps.shape[0] - 1, 1)
         xy = out[:, :2].double().numpy() * xy_scale + xy_mean
         floor_prob = torch.softmax(out[:, 2:], dim=-1).double().numpy()
-    return ScanPredictions(xy, floor_prob, raw_cov.numpy() + 1e-6 * np.eye(2))
+    return ScanPredictions(xy, floor_prob, raw_cov.numpy() + 1e-6 * np.eye(2),
+                           mu.double().numpy())
 
 
 class VaeLocator:
-    """Streaming locator: one scan in, one `WifiFix` out."""
+    """Streaming locator: one scan in, one `WifiFix` out. With a novelty score in the model,
+    each fix's covariance is inflated by its novelty (core.wifi.novelty), or the fix rejected
+    and counted in `novelty_rejected`."""
 
-    def __init__(self, model: WifiModel) -> None:
+    def __init__(self, model: WifiModel, novelty: NoveltyConfig = NoveltyConfig()) -> None:
         self.net = model.net.eval()
         meta = model.meta
         self.vocab = model.vocab
@@ -116,6 +135,9 @@ class VaeLocator:
         gen = torch.Generator().manual_seed(SAMPLE_SEED)
         self.eps = torch.randn(int(meta['n_latent_samples']), meta['arch']['latent_dim'],
                                generator=gen)
+        self.novelty = novelty
+        self.scorer = model.novelty_scorer()
+        self.novelty_rejected = 0
 
     def locate(self, scan: WifiScan) -> WifiFix:
         n_known = self.vocab.known_count(scan)
@@ -124,6 +146,11 @@ class VaeLocator:
         x = torch.from_numpy(self.vocab.normalise(self.vocab.vector(scan))[None])
         p = predict_scans(self.net, x, self.eps, self.xy_mean, self.xy_scale)
         probs = p.floor_prob[0]
+        ratio = math.nan if self.scorer is None else self.scorer.ratio(p.latent[0])
+        if self.novelty.rejects(ratio):
+            self.novelty_rejected += 1
+            return replace(WifiFix.invalid(scan.stamp, n_known), novelty=ratio)
+        cov = inflate(self.calibration.apply(p.raw_cov[0]), ratio, self.novelty)
         return WifiFix(scan.stamp, float(p.xy[0, 0]), float(p.xy[0, 1]),
-                       self.floors[int(np.argmax(probs))], self.calibration.apply(p.raw_cov[0]),
-                       True, {f: float(q) for f, q in zip(self.floors, probs)}, n_known)
+                       self.floors[int(np.argmax(probs))], cov,
+                       True, {f: float(q) for f, q in zip(self.floors, probs)}, n_known, ratio)

@@ -1,0 +1,189 @@
+"""New routes: the system on a route no training log walked, against its own dead reckoning.
+
+For each validation trial X (01-05, 21-27) of ../shared/data/ipin2023/README.md's split: train
+on the split's training logs (repetitions 01-02 and trials 51, 52) minus every log of trial X,
+localise trial X's repetition 03 with its first landmark as the initial pose (as `ipin-loc
+ablate` does), and score every stage (PDR alone, WiFi alone, KF, final output) with the IPIN
+metric, per trial and pooled. The deep system is the default configuration (deep PDR + WiFi VAE
++ EKF with path constraint + projection); the classic one is the ablation's Weinberg + kNN + KF +
+projection. Both come from `offline.ablation.localizer` and `offline.ablation.evaluate_logs`,
+the code paths of `ipin-loc ablate`.
+
+One training per trial (~1 min alone): trained bundles are kept under --cache and reused while
+their training logs and TrainConfig match. Prints the table and writes it into
+benchmarks/RESULTS.md between the markers of its own section.
+
+Usage: nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py [--trials 01 21] [--seed 0]
+           [--cache out/new_routes] [--data DIR] [--no-results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_DATA = Path(os.environ.get('IPIN_DATA', REPO.parent / 'shared' / 'data' / 'ipin2023'))
+RESULTS = REPO / 'benchmarks' / 'RESULTS.md'
+BEGIN = '<!-- eval_new_routes: begin (written by benchmarks/eval_new_routes.py) -->'
+END = '<!-- eval_new_routes: end -->'
+TRIALS = ('01', '02', '03', '04', '05', '21', '22', '23', '24', '25', '26', '27')
+STAGE_COLUMNS = (('pdr', 'PDR'), ('wifi', 'WiFi'), ('kf', 'KF'), ('projected', 'final'))
+VAL_PATTERN = 'repetition03'
+
+
+def trial_of(path: Path) -> str | None:
+    m = re.search(r'Trial(\d+)_', path.name)
+    return m.group(1) if m else None
+
+
+def cached_bundle(cache: Path, trial: str, train_paths: list[Path], config, progress) -> Path:
+    """The bundle trained without `trial` (trained now unless the cache has a matching one)."""
+    from ipin_loc_nodes.offline.training import load_logs, train_bundle
+
+    out = cache / f'seed{config.seed}' / f'without_trial{trial}'
+    manifest = out / 'manifest.json'
+    wanted = {'logs': sorted(p.name for p in train_paths),
+              'train_config': dataclasses.asdict(config)}
+    if manifest.is_file():
+        m = json.loads(manifest.read_text())
+        have = {'logs': sorted(e['name'] for e in m.get('training_logs', [])),
+                'train_config': m.get('train_config')}
+        if have == wanted:
+            progress(f'[new-routes] trial {trial}: cached model {out}')
+            return out
+    progress(f'[new-routes] trial {trial}: training on {len(train_paths)} logs -> {out}')
+    train_bundle(load_logs(train_paths, progress), out, config, progress=lambda _m: None)
+    return out
+
+
+def evaluate_trial(model_dir: Path, log) -> dict:
+    """Stage errors of the deep and the classic system on one log, and the WiFi counters."""
+    from ipin_loc_nodes.data.model import Model
+    from ipin_loc_nodes.offline.ablation import evaluate_logs, localizer
+
+    model = Model.load(model_dir)
+    deep = localizer(model, 'deep', 'vae')
+    _, deep_errs, deep_res = evaluate_logs(deep, [log])
+    classic = localizer(model, 'weinberg', 'knn', paths=False, bias=False)
+    _, classic_errs, _ = evaluate_logs(classic, [log])
+    fixes = deep_res[0].wifi
+    return {'deep': deep_errs[0], 'classic': classic_errs[0],
+            'wifi_scans': len(fixes), 'wifi_valid': sum(f.valid for f in fixes),
+            'wifi_novel_rejected': sum((not f.valid) and np.isfinite(f.novelty) for f in fixes)}
+
+
+def p75(errors) -> float:
+    return float(np.percentile(errors, 75)) if len(errors) else float('nan')
+
+
+def format_table(per_trial: dict[str, dict]) -> str:
+    head = ['trial', 'n'] + [f'deep {c}' for _, c in STAGE_COLUMNS] + \
+        [f'classic {c}' for _, c in STAGE_COLUMNS] + ['WiFi fixes (rejected as novel)']
+    lines = ['| ' + ' | '.join(head) + ' |', '| --- |' + ' ---: |' * (len(head) - 1)]
+
+    def row(name, deep, classic, fixes):
+        n = len(deep['projected'])
+        cells = [name, str(n)] + [f'{p75(deep[s]):.2f}' for s, _ in STAGE_COLUMNS] + \
+            [f'{p75(classic[s]):.2f}' for s, _ in STAGE_COLUMNS] + [fixes]
+        return '| ' + ' | '.join(cells) + ' |'
+
+    for trial, r in per_trial.items():
+        lines.append(row(trial, r['deep'], r['classic'],
+                         f"{r['wifi_valid']} of {r['wifi_scans']} ({r['wifi_novel_rejected']})"))
+    pool = {k: {s: np.concatenate([r[k][s] for r in per_trial.values()]) for s, _ in STAGE_COLUMNS}
+            for k in ('deep', 'classic')}
+    tot = [sum(r[k] for r in per_trial.values())
+           for k in ('wifi_valid', 'wifi_scans', 'wifi_novel_rejected')]
+    lines.append(row('**pooled**', pool['deep'], pool['classic'],
+                     f'{tot[0]} of {tot[1]} ({tot[2]})'))
+    return '\n'.join(lines)
+
+
+def write_results(section: str) -> None:
+    text = RESULTS.read_text() if RESULTS.is_file() else '# ipin-loc benchmarks\n'
+    block = f'{BEGIN}\n{section}\n{END}'
+    if BEGIN in text and END in text:
+        head, rest = text.split(BEGIN, 1)
+        text = head + block + rest.split(END, 1)[1]
+    else:
+        text = text.rstrip('\n') + '\n\n' + block + '\n'
+    RESULTS.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--data', type=Path, default=DEFAULT_DATA, help='ipin2023 data folder')
+    ap.add_argument('--trials', nargs='+', default=list(TRIALS), metavar='NN')
+    ap.add_argument('--seed', type=int, default=0, help='training seed (0)')
+    ap.add_argument('--cache', type=Path, default=REPO / 'out' / 'new_routes',
+                    help='trained bundles, one per left-out trial (out/new_routes)')
+    ap.add_argument('--json', type=Path, help='also write the per-trial errors here')
+    ap.add_argument('--no-results', action='store_true', help='do not touch RESULTS.md')
+    args = ap.parse_args(argv)
+
+    from ipin_loc_nodes.offline.training import (
+        TrainConfig,
+        find_logs,
+        load_logs,
+        split_validation,
+    )
+
+    logs_dir = args.data / 'logfiles'
+    if not logs_dir.is_dir():
+        print(f'eval_new_routes: {logs_dir}: no such folder of logs', file=sys.stderr)
+        return 2
+    unknown = sorted(set(args.trials) - set(TRIALS))
+    if unknown:
+        print(f'eval_new_routes: unknown trials {unknown} (choose from {TRIALS})', file=sys.stderr)
+        return 2
+    started = time.perf_counter()
+    train_paths, val_paths = split_validation(find_logs([logs_dir]), VAL_PATTERN)
+    config = TrainConfig(seed=args.seed)
+    per_trial: dict[str, dict] = {}
+    for trial in [t for t in TRIALS if t in args.trials]:
+        val = [p for p in val_paths if trial_of(p) == trial]
+        if len(val) != 1:
+            print(f'eval_new_routes: trial {trial}: {len(val)} validation logs', file=sys.stderr)
+            return 2
+        train = [p for p in train_paths if trial_of(p) != trial]
+        model_dir = cached_bundle(args.cache, trial, train, config, print)
+        per_trial[trial] = evaluate_trial(model_dir, load_logs(val, print)[0])
+        r = per_trial[trial]
+        print(f'[new-routes] trial {trial}: p75 deep PDR {p75(r["deep"]["pdr"]):.2f} final '
+              f'{p75(r["deep"]["projected"]):.2f} m, classic final '
+              f'{p75(r["classic"]["projected"]):.2f} m', flush=True)
+    minutes = (time.perf_counter() - started) / 60
+    table = format_table(per_trial)
+    machine = (f'{platform.machine()}, {os.cpu_count()} logical CPUs, Python '
+               f'{platform.python_version()}')
+    section = (f'## New routes (trained without the trial)\n\n'
+               f"p75 (m) of the IPIN metric per stage: train on the validation split's training "
+               f'logs minus every log of the trial, localise its repetition 03 from its first '
+               f'landmark. Deep: the default system; classic: Weinberg + kNN + KF + projection. '
+               f'Seed {args.seed}, trials {" ".join(per_trial)}. Command: `nice -n 10 '
+               f'.venv/bin/python benchmarks/eval_new_routes.py --seed {args.seed}` '
+               f'({minutes:.1f} min, trainings {"cached or " if True else ""}included) on '
+               f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n{table}\n')
+    print(section)
+    if args.json:
+        args.json.write_text(json.dumps(
+            {t: {k: ({s: v.tolist() for s, v in r[k].items()} if isinstance(r[k], dict)
+                     else r[k]) for k in r} for t, r in per_trial.items()}, indent=1) + '\n')
+    if not args.no_results and set(per_trial) == set(TRIALS):
+        write_results(section)
+        print(f'wrote {RESULTS.relative_to(REPO)}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
