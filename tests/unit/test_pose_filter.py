@@ -237,6 +237,21 @@ def test_invalid_and_early_fixes_are_counted_not_applied():
     assert (poses[-1].x, poses[-1].y) == (0.0, 0.0)
 
 
+def test_a_fix_on_another_floor_than_the_filters_moves_only_the_floor_vote():
+    """The filter is on floor 0 (barometer); a fix for floor -2 lies on the basement's paths:
+    by default its x, y are not applied (counted); with wifi_same_floor_only off they are."""
+    fix_b = WifiEvent(0.5, 3.0, 0.0, WIFI_COV, -2)
+    fix_0 = WifiEvent(1.5, 3.0, 0.0, WIFI_COV, 0)
+    odom = [OdomEvent(t, 0.0, 0.0, np.zeros((2, 2))) for t in (1.0, 2.0)]
+    fusion = PoseFilter(FusionConfig(), 0.0, 0.0, 0.0, 0)
+    poses = fuse_events(fusion, [fix_b, fix_0, *odom])
+    assert (fusion.counters['wifi_other_floor'], fusion.counters['wifi_applied']) == (1, 1)
+    assert poses[1].x == 0.0 and poses[-1].x > 0.0  # t = 0.5 unmoved; t = 2 pulled by fix_0
+    anyfloor = PoseFilter(FusionConfig(wifi_same_floor_only=False), 0.0, 0.0, 0.0, 0)
+    poses = fuse_events(anyfloor, [fix_b, fix_0, *odom])
+    assert anyfloor.counters['wifi_applied'] == 2 and poses[1].x > 0.0
+
+
 def test_bad_input_raises_clear_errors():
     fusion = PoseFilter(FusionConfig(), 0.0, 0.0, 0.0, 0)
     fusion.add_odom(OdomEvent(1.0, 0.0, 0.0, np.zeros((2, 2))))

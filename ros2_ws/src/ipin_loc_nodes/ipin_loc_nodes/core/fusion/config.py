@@ -34,6 +34,10 @@ class FusionConfig:
     max_consecutive_gated: int = setting(
         3, 'After this many rejected fixes in a row the next one is applied anyway, with P '
         'inflated by the innovation, so a filter that drifted away comes back (0: never).')
+    wifi_same_floor_only: bool = setting(
+        True, "A WiFi fix whose floor is not the filter's (barometric) floor updates only the "
+        "floor vote, not the position: its x, y lie on another floor's paths (counted as "
+        'wifi_other_floor); false: every fix updates the position.')
     heading_bias_sigma_deg: float = setting(
         0.0, 'Estimate a constant-ish PDR heading bias as a third state (an extended Kalman '
         'filter: each odom increment is rotated by it), with this initial standard deviation '

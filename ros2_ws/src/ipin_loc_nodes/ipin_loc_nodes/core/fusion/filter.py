@@ -116,8 +116,8 @@ class PoseFilter:
         self._consecutive_gated = 0
         self.counters = dict.fromkeys(
             ('odom', 'odom_before_start', 'wifi', 'wifi_applied', 'wifi_gated', 'wifi_forced',
-             'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs', 'late_same_stamp',
-             'path_updates', 'path_released'), 0)
+             'wifi_other_floor', 'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs',
+             'late_same_stamp', 'path_updates', 'path_released'), 0)
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -288,6 +288,9 @@ class PoseFilter:
     def _update_wifi(self, fix: WifiEvent) -> None:
         cfg = self.config
         self.floor_tracker.add_wifi_floor(fix.t, fix.floor, fix.floor_prob)
+        if cfg.wifi_same_floor_only and fix.floor != self.floor_tracker.floor:
+            self.counters['wifi_other_floor'] += 1  # its x, y are on another floor's map
+            return
         z = np.array([[fix.x], [fix.y]])
         R = _clip_psd(cfg.wifi_cov_scale * fix.cov, cfg.wifi_min_sigma_m**2)  # noqa: N806
         y = z - self.kf.H @ self.kf.x
