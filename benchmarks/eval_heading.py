@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from ipin_loc_nodes.core.pdr.heading import HeadingConfig
     from ipin_loc_nodes.data.model import Model
-    from ipin_loc_nodes.offline.ablation import _evaluate
+    from ipin_loc_nodes.offline.ablation import evaluate_logs
     from ipin_loc_nodes.offline.pipeline import Localizer
     from ipin_loc_nodes.offline.training import (
         TrainConfig,
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             loc = Localizer.from_model(model, pdr, 'vae', heading=heading)
             if not heading_map:
                 loc.fusion = dataclasses.replace(loc.fusion, heading_map_weight=0.0)
-            stats, _, _ = _evaluate(loc, val)
+            stats, _, _ = evaluate_logs(loc, val)
             row = {k: {'p75': round(stats[k].p75, 2), 'mean': round(stats[k].mean, 2)}
                    for k in ('pdr', 'kf', 'projected')}
             results.setdefault(name, {})[seed] = row

@@ -237,6 +237,21 @@ def test_invalid_and_early_fixes_are_counted_not_applied():
     assert (poses[-1].x, poses[-1].y) == (0.0, 0.0)
 
 
+def test_a_fix_on_another_floor_than_the_filters_moves_only_the_floor_vote():
+    """The filter is on floor 0 (barometer); a fix for floor -2 lies on the basement's paths:
+    by default its x, y are not applied (counted); with wifi_same_floor_only off they are."""
+    fix_b = WifiEvent(0.5, 3.0, 0.0, WIFI_COV, -2)
+    fix_0 = WifiEvent(1.5, 3.0, 0.0, WIFI_COV, 0)
+    odom = [OdomEvent(t, 0.0, 0.0, np.zeros((2, 2))) for t in (1.0, 2.0)]
+    fusion = PoseFilter(FusionConfig(), 0.0, 0.0, 0.0, 0)
+    poses = fuse_events(fusion, [fix_b, fix_0, *odom])
+    assert (fusion.counters['wifi_other_floor'], fusion.counters['wifi_applied']) == (1, 1)
+    assert poses[1].x == 0.0 and poses[-1].x > 0.0  # t = 0.5 unmoved; t = 2 pulled by fix_0
+    anyfloor = PoseFilter(FusionConfig(wifi_same_floor_only=False), 0.0, 0.0, 0.0, 0)
+    poses = fuse_events(anyfloor, [fix_b, fix_0, *odom])
+    assert anyfloor.counters['wifi_applied'] == 2 and poses[1].x > 0.0
+
+
 def test_bad_input_raises_clear_errors():
     fusion = PoseFilter(FusionConfig(), 0.0, 0.0, 0.0, 0)
     fusion.add_odom(OdomEvent(1.0, 0.0, 0.0, np.zeros((2, 2))))
@@ -286,6 +301,34 @@ def test_path_constraint_pulls_a_drifting_track_onto_the_paths():
     assert fusion.counters['path_updates'] == len(held)
     off = PoseFilter(FusionConfig(path_sigma_m=0.0), t0, 0.0, 0.0, 0, paths=paths)
     assert fuse_events(off, odom)[-1].y == pytest.approx(free[-1].y)
+
+
+def test_path_constraint_lets_go_where_the_paths_are_implausibly_far():
+    """A walk parallel to the only training corridor: 1 m beside it the constraint pulls with
+    its full weight; 3.5 m beside it (between path_hold_m 2 and path_release_m 5) with
+    weight 0.5, i.e. variance path_sigma_m^2 / 0.5; 8 m beside it not at all (counted)."""
+    corridor = {0: np.column_stack([np.arange(-10.0, 80.0, 0.5), np.zeros(180)])}
+    odom = [OdomEvent(k * 0.5, 0.5 * k, 0.0, np.zeros((2, 2))) for k in range(1, 41)]
+    cfg = FusionConfig(path_sigma_m=2.0, path_hold_m=2.0, path_release_m=5.0,
+                       process_noise_per_m=0.0, process_noise_per_s=0.0,
+                       use_odom_covariance=False, initial_sigma_m=1.0)
+
+    def first_pull(y0: float) -> tuple[float, PoseFilter]:
+        paths = PathProjector(corridor, n_neighbours=1, max_distance_m=None)
+        fusion = PoseFilter(cfg, 0.0, 0.0, y0, 0, paths=paths)
+        return fuse_events(fusion, odom)[0].y, fusion
+
+    # One Kalman update of y0 toward 0 with P = 1 and R = 4 / w: y0 * R / (P + R).
+    y, fusion = first_pull(1.0)
+    assert y == pytest.approx(1.0 * 4.0 / 5.0)
+    y, _ = first_pull(3.5)
+    assert y == pytest.approx(3.5 * 8.0 / 9.0)
+    y, fusion = first_pull(8.0)
+    assert y == 8.0
+    assert fusion.counters['path_updates'] == 0
+    assert fusion.counters['path_released'] == fusion.counters['outputs'] > 0
+    with pytest.raises(ValueError, match='path_release_m must be above path_hold_m'):
+        FusionConfig(path_hold_m=5.0, path_release_m=3.0)
 
 
 def test_a_start_far_from_every_training_position_is_refused():

@@ -16,9 +16,11 @@ from std_msgs.msg import Header, String
 from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
     declare,
+    declare_config,
     declare_qos,
     declare_stale_after,
     guarded_publisher,
@@ -36,11 +38,12 @@ class WifiLocator(Node):
         stale_after = declare_stale_after(self, 30.0, '/wifi')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /wifi/pose.')
         self.frame = model.frame
-        self.locator = model.vae_locator()
+        self.locator = model.vae_locator(declare_config(self, NoveltyConfig))
         self.invalid = 0
 
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)
         self.diag.extra['invalid fixes'] = lambda: self.invalid
+        self.diag.extra['fixes rejected as novel'] = lambda: self.locator.novelty_rejected
         self.pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.WIFI_POSE,
                                      profiles, self.diag, watch=True)
         self.no_fix_pub = guarded_publisher(self, Header, topics.WIFI_NO_FIX, profiles,
