@@ -32,6 +32,9 @@ FORBIDDEN = {
     'nodes': ('ipin_loc_nodes.offline', 'ipin_loc_nodes.runtime', 'ipin_loc_nodes.commands',
               'ipin_loc_nodes.sim', 'ipin_loc_nodes.bag'),
     'runtime': ('ipin_loc_nodes.commands', 'ipin_loc_nodes.sim'),
+    # The EvaalAPI source sits beside the runner (it uses its graph and listener); its
+    # protocol, client and server modules import no ROS (checked below).
+    'evaal': ('ipin_loc_nodes.commands', 'ipin_loc_nodes.sim', 'ipin_loc_nodes.offline'),
     'msgs': ('ipin_loc_nodes', *[r for r in ROS if r != 'rclpy']),
 }
 
@@ -98,6 +101,12 @@ def test_layers_import_only_what_they_may(module):
     bad = [(name, line) for name, line, _ in _imports(MODULES[module])
            if any(name == f or name.startswith(f + '.') for f in forbidden)]
     assert not bad, f'{module} ({_layer(module)}) imports {bad}'
+
+
+@pytest.mark.parametrize('module', ['protocol', 'client', 'server', 'causal'])
+def test_evaal_protocol_client_and_server_know_no_ros(module):
+    names = [name for name, _, _ in _imports(MODULES[f'ipin_loc_nodes.evaal.{module}'])]
+    assert not [n for n in names if n.split('.')[0] in ROS or 'runtime' in n]
 
 
 def test_no_import_cycle():

@@ -25,6 +25,8 @@ COMMANDS = {
     'graph': 'run the node graph (imu_windower, deep_pdr, wifi_locator, kalman_fusion, '
              'projection)',
     'demo': 'simulate (or take --data), train, stream through the graph, score and plot',
+    'evaal': 'compete live: run the graph against an EvaalAPI server (online or --offline)',
+    'evaal-server': 'serve GetSensorData logs as EvaalAPI trials (a local test server)',
 }
 
 

@@ -32,7 +32,7 @@ from ipin_loc_msgs_py.stamps import seconds_to_stamp, stamp_to_ns
 
 from ipin_loc_nodes.bag.format import qos_profile_dict, typestore_for
 from ipin_loc_nodes.bag.writer import Ros2McapWriter
-from ipin_loc_nodes.data.getsensordata import LogfileError, SensorLog, parse_logfile
+from ipin_loc_nodes.data.getsensordata import LineParser, LogfileError, SensorLog, parse_logfile
 from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream, pressure_stream
 
 IMU_TYPE = 'sensor_msgs/msg/Imu'
@@ -194,6 +194,78 @@ class _Messages:
                         self.poses(topics.GROUND_TRUTH, self.log.posi, LANDMARK_VAR_XY)]
         # Stable: equal keys come out in generator order within a stream, topic rank across.
         return heapq.merge(*streams, key=lambda m: (m[0], m[1]))
+
+
+SENSOR_TOPICS = (topics.IMU, topics.MAGNETIC_FIELD, topics.PRESSURE, topics.WIFI)
+SENSOR_TYPES = {topics.IMU: IMU_TYPE, topics.MAGNETIC_FIELD: MAG_TYPE,
+                topics.PRESSURE: PRESSURE_TYPE, topics.WIFI: STRING_TYPE}
+
+
+class ChunkConverter:
+    """A live source's lines, chunk by chunk -> the sensor messages `convert` writes for the
+    same lines, byte for byte (the same LineParser, streams and message building).
+
+    A chunk's lines cover whole timestamps (an EvaalAPI chunk: T <= stamp < T + H), so a WiFi
+    scan ends with its chunk. An Imu message needs the gyroscope sample at or after its stamp
+    (interpolation) and the AHRS sample at or after it (nearest orientation): an accelerometer
+    sample waits, in `held`, until both have come (at most one sample period), or the last
+    chunk (`final`). `first_*` / `last_*` stamps of what went out tell what the windower can
+    have done with it.
+    """
+
+    def __init__(self, name: str = '<live>') -> None:
+        self.parser = LineParser(name)
+        self._messages = _Messages(SensorLog(path=name), None)
+        self._acc = np.empty((0, 4))
+        self._gyro = np.empty((0, 4))
+        self._ahrs = np.empty((0, 7))
+        self.first_stamp: dict[str, float] = {}
+        self.last_stamp: dict[str, float] = {}
+        self.counts: dict[str, int] = dict.fromkeys(SENSOR_TOPICS, 0)
+
+    @property
+    def held(self) -> int:
+        return len(self._acc)
+
+    def feed(self, lines, final: bool = False) -> list[tuple[int, str, bytes]]:
+        """Lines of one chunk -> (log time ns, topic, CDR bytes) in stamp order."""
+        for line in lines:
+            self.parser.feed(line)
+        self.parser.end_scan()
+        part = self.parser.drain(keep=False)
+        acc = np.concatenate([self._acc, part.acce])
+        self._gyro = np.concatenate([self._gyro, part.gyro])
+        self._ahrs = np.concatenate([self._ahrs, part.ahrs])
+        if final:
+            n = len(acc)
+        elif len(self._gyro) and len(self._ahrs):
+            n = int(np.searchsorted(acc[:, 0], min(self._gyro[-1, 0], self._ahrs[-1, 0]),
+                                    side='right'))
+        else:
+            n = 0
+        self._acc = acc[n:]
+        self._messages.log = SensorLog(path=part.path, acce=acc[:n], gyro=self._gyro,
+                                       ahrs=self._ahrs, magn=part.magn, pres=part.pres,
+                                       wifi=part.wifi)
+        out = [(ns, topic, bytes(data)) for ns, _, topic, data in self._messages.merged()]
+        for ns, topic, _ in out:
+            self.first_stamp.setdefault(topic, ns * 1e-9)
+            self.last_stamp[topic] = ns * 1e-9
+            self.counts[topic] += 1
+        # Keep what the held and future samples interpolate from: two rows before them.
+        t_next = self._acc[0, 0] if len(self._acc) else (acc[-1, 0] if len(acc) else None)
+        if t_next is not None:
+            i = max(int(np.searchsorted(self._gyro[:, 0], t_next, side='right')) - 2, 0)
+            j = max(int(np.searchsorted(self._ahrs[:, 0], t_next, side='left')) - 2, 0)
+            self._gyro, self._ahrs = self._gyro[i:], self._ahrs[j:]
+        return out
+
+    def initial_pose(self, t: float, lat: float, lon: float, floor: int,
+                     frame: LocalFrame) -> bytes:
+        """The /initialpose message `convert` writes for a first landmark at t."""
+        messages = _Messages(SensorLog(path=self.parser.log.path), frame)
+        posi = np.array([[t, 0.0, lat, lon, float(floor), 0.0]])
+        return bytes(next(messages.poses(topics.INITIAL_POSE, posi, LANDMARK_VAR_XY))[3])
 
 
 def datum_from_model(model_dir: str | Path) -> LocalFrame:

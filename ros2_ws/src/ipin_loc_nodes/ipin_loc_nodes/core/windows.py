@@ -121,6 +121,26 @@ def _interp_quat(grid: np.ndarray, t: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.where(out[3:4] < 0, -out, out)  # w >= 0 as in the stream
 
 
+def first_window_k(cfg: WindowConfig, first_imu: float, first_mag: float) -> int:
+    """Grid index of the first window: the first one that starts after both streams have."""
+    start = max(first_imu, first_mag + cfg.mag_delay_s) + cfg.window_s
+    return math.ceil(start / cfg.stride_s - _GRID_EPS)
+
+
+def last_closed_window_end(cfg: WindowConfig, first_imu: float, first_mag: float,
+                           last_imu: float, last_mag: float) -> float | None:
+    """t_end of the last window a WindowBuffer fed with IMU samples first_imu..last_imu and
+    magnetometer samples first_mag..last_mag has closed (emitted, or skipped for a gap);
+    None before the first. What a live source knows the windower has done with its data."""
+    k_first = first_window_k(cfg, first_imu, first_mag)
+    bound = min(last_imu, last_mag + cfg.mag_delay_s)
+    k = math.floor(bound / cfg.stride_s + _GRID_EPS)
+    while k >= k_first and (quantize_seconds(k * cfg.stride_s) > last_imu or
+                            quantize_seconds(k * cfg.stride_s) - cfg.mag_delay_s > last_mag):
+        k -= 1
+    return quantize_seconds(k * cfg.stride_s) if k >= k_first else None
+
+
 class WindowBuffer:
     """Streaming windower: feed samples of each stream in time order, collect windows.
 
@@ -153,9 +173,7 @@ class WindowBuffer:
         if self._imu.first_t is None or self._mag.first_t is None:
             return []
         if self._next_k is None:
-            # First window: the first one that starts after both streams have started.
-            start = max(self._imu.first_t, self._mag.first_t + cfg.mag_delay_s) + cfg.window_s
-            self._next_k = math.ceil(start / cfg.stride_s - _GRID_EPS)
+            self._next_k = first_window_k(cfg, self._imu.first_t, self._mag.first_t)
         out = []
         while True:
             t_end = self._t_end(self._next_k)

@@ -124,93 +124,155 @@ def parse_logfile(path: str | Path) -> SensorLog:
 
 
 def parse_text(text: str, name: str = '<text>') -> SensorLog:
-    log = SensorLog(path=name)
-    rows: dict[str, list[list[float]]] = {tag: [] for tag in NUMERIC_TAGS}
-    last_t = dict.fromkeys(NUMERIC_TAGS, -math.inf)
-    last_t['WIFI'] = -math.inf
-    wifi_t: float | None = None
-    wifi_aps: list[AccessPoint] = []
+    """Parse a whole logfile's text (LineParser over every line, then finish())."""
+    parser = LineParser(name)
+    for raw in text.splitlines():
+        parser.feed(raw)
+    return parser.finish(empty=not text.strip())
 
-    def flush_wifi() -> None:
-        nonlocal wifi_t, wifi_aps
-        if wifi_t is not None:
-            log.wifi.append(WifiScan(stamp=wifi_t, access_points=tuple(wifi_aps)))
-        wifi_t, wifi_aps = None, []
 
-    for line_no, raw in enumerate(text.splitlines(), start=1):
+_WIDTHS = {'ACCE': 4, 'GYRO': 4, 'MAGN': 4, 'AHRS': 7, 'PRES': 2, 'POSI': 6}
+
+
+class LineParser:
+    """Incremental GetSensorData parser: one line at a time, the one code path of both the
+    whole-file parser (`parse_text`) and live sources (the EvaalAPI client).
+
+    `feed(line)` counts the line by tag or skips it by reason; `drain()` hands over what was
+    accepted since the last drain as a SensorLog (arrays, completed WiFi scans; `end_scan`
+    first closes the scan being read); `finish()` returns everything as one SensorLog. A
+    line's numeric timestamps must not decrease per tag; the state (header, counts, the last
+    stamp of each tag) lives across drains.
+    """
+
+    def __init__(self, name: str = '<text>') -> None:
+        self.log = SensorLog(path=name)
+        self.line_no = 0
+        self._rows: dict[str, list[list[float]]] = {tag: [] for tag in NUMERIC_TAGS}
+        self._wifi: list[WifiScan] = []
+        self._other: dict[str, list[list[str]]] = {}
+        self._all: list[SensorLog] = []
+        self._last_t = dict.fromkeys((*NUMERIC_TAGS, 'WIFI'), -math.inf)
+        self._wifi_t: float | None = None
+        self._wifi_aps: list[AccessPoint] = []
+
+    @property
+    def counts(self) -> Counter:
+        return self.log.counts
+
+    @property
+    def skipped(self) -> Counter:
+        return self.log.skipped
+
+    def _skip(self, reason: str, line: str) -> None:
+        _skip(self.log, reason, self.line_no, line)
+
+    def end_scan(self) -> None:
+        """Close the WiFi scan being read (its lines share one stamp): a live source calls
+        it at the end of a chunk, whose lines cover whole stamps."""
+        if self._wifi_t is not None:
+            self._wifi.append(WifiScan(stamp=self._wifi_t, access_points=tuple(self._wifi_aps)))
+        self._wifi_t, self._wifi_aps = None, []
+
+    def feed(self, raw: str) -> None:
+        """One line (without or with its newline)."""
+        self.line_no += 1
         line = raw.strip()
         if not line:
-            continue
+            return
         if line[0] == '%':
-            _header(log, line)
-            continue
+            _header(self.log, line)
+            return
         fields = line.split(';')
         if fields[-1] == '':
             fields.pop()
         tag = fields[0]
         if tag in NUMERIC_TAGS:
-            n = NUMERIC_TAGS[tag]
-            if len(fields) < n + 1:
-                _skip(log, 'truncated line', line_no, line)
-                continue
-            try:
-                values = [float(v) for v in fields[1:n + 1]]
-            except ValueError:
-                _skip(log, 'non-numeric field', line_no, line)
-                continue
-            if not all(math.isfinite(v) for v in values):
-                _skip(log, 'non-finite field', line_no, line)
-                continue
-            if values[0] < last_t[tag]:
-                _skip(log, 'non-monotonic timestamp', line_no, line)
-                continue
-            last_t[tag] = values[0]
-            rows[tag].append(values)
-            log.counts[tag] += 1
+            self._numeric(tag, fields, line)
         elif tag == 'WIFI':
-            if len(fields) < 7:
-                _skip(log, 'truncated line', line_no, line)
-                continue
-            try:
-                t = float(fields[1])
-                freq = float(fields[-2])
-                rss = float(fields[-1])
-            except ValueError:
-                _skip(log, 'non-numeric field', line_no, line)
-                continue
-            if not (math.isfinite(t) and math.isfinite(freq) and math.isfinite(rss)):
-                _skip(log, 'non-finite field', line_no, line)  # int(inf) would raise
-                continue
-            if t < last_t['WIFI']:
-                _skip(log, 'non-monotonic timestamp', line_no, line)
-                continue
-            bssid = fields[-3].strip().lower()
-            if not bssid:
-                _skip(log, 'empty BSSID', line_no, line)
-                continue
-            if t != wifi_t:
-                flush_wifi()
-                wifi_t = t
-            last_t['WIFI'] = t
-            wifi_aps.append(AccessPoint(bssid, ';'.join(fields[3:-3]), int(freq), rss))
-            log.counts['WIFI'] += 1
+            self._wifi_line(fields, line)
         elif tag in OTHER_TAGS:
-            log.other.setdefault(tag, []).append(fields[1:])
-            log.counts[tag] += 1
+            self._other.setdefault(tag, []).append(fields[1:])
+            self.log.counts[tag] += 1
         else:
-            _skip(log, 'unknown tag', line_no, line)
-    flush_wifi()
+            self._skip('unknown tag', line)
 
-    widths = {'ACCE': 4, 'GYRO': 4, 'MAGN': 4, 'AHRS': 7, 'PRES': 2, 'POSI': 6}
-    for tag, width in widths.items():
-        arr = np.array(rows[tag], dtype=np.float64).reshape(-1, NUMERIC_TAGS[tag])
-        if tag in ('ACCE', 'GYRO', 'MAGN', 'AHRS', 'PRES'):
-            arr = np.delete(arr, 1, axis=1)  # drop SensorTimestamp: AppTimestamp is the clock
-        setattr(log, tag.lower(), arr.reshape(-1, width))
-    if not any(log.counts[tag] for tag in SENSOR_TAGS):
-        if not text.strip():
-            raise LogfileError(f'{name}: empty logfile')
-        first = min(log.first_skipped.values(), default=None)
-        where = f' (first bad line {first[0]}: {first[1]!r})' if first else ''
-        raise LogfileError(f'{name}: no usable sensor line{where}')
-    return log
+    def _numeric(self, tag: str, fields: list[str], line: str) -> None:
+        n = NUMERIC_TAGS[tag]
+        if len(fields) < n + 1:
+            return self._skip('truncated line', line)
+        try:
+            values = [float(v) for v in fields[1:n + 1]]
+        except ValueError:
+            return self._skip('non-numeric field', line)
+        if not all(math.isfinite(v) for v in values):
+            return self._skip('non-finite field', line)
+        if values[0] < self._last_t[tag]:
+            return self._skip('non-monotonic timestamp', line)
+        self._last_t[tag] = values[0]
+        self._rows[tag].append(values)
+        self.log.counts[tag] += 1
+
+    def _wifi_line(self, fields: list[str], line: str) -> None:
+        if len(fields) < 7:
+            return self._skip('truncated line', line)
+        try:
+            t = float(fields[1])
+            freq = float(fields[-2])
+            rss = float(fields[-1])
+        except ValueError:
+            return self._skip('non-numeric field', line)
+        if not (math.isfinite(t) and math.isfinite(freq) and math.isfinite(rss)):
+            return self._skip('non-finite field', line)  # int(inf) would raise
+        if t < self._last_t['WIFI']:
+            return self._skip('non-monotonic timestamp', line)
+        bssid = fields[-3].strip().lower()
+        if not bssid:
+            return self._skip('empty BSSID', line)
+        if t != self._wifi_t:
+            self.end_scan()
+            self._wifi_t = t
+        self._last_t['WIFI'] = t
+        self._wifi_aps.append(AccessPoint(bssid, ';'.join(fields[3:-3]), int(freq), rss))
+        self.log.counts['WIFI'] += 1
+
+    def drain(self, keep: bool = True) -> SensorLog:
+        """What was accepted since the last drain (header, counts and skips: all so far).
+        keep=False: finish() will not need it (a live source, whose memory stays flat)."""
+        part = copy.copy(self.log)
+        part.counts, part.skipped = Counter(self.log.counts), Counter(self.log.skipped)
+        part.first_skipped = dict(self.log.first_skipped)
+        for tag, width in _WIDTHS.items():
+            arr = np.array(self._rows[tag], dtype=np.float64).reshape(-1, NUMERIC_TAGS[tag])
+            if tag != 'POSI':
+                arr = np.delete(arr, 1, axis=1)  # drop SensorTimestamp: AppTimestamp is the clock
+            setattr(part, tag.lower(), arr.reshape(-1, width))
+            self._rows[tag] = []
+        part.wifi, part.other = self._wifi, self._other
+        self._wifi, self._other = [], {}
+        if keep:
+            self._all.append(part)
+        return part
+
+    def finish(self, empty: bool = False) -> SensorLog:
+        """Everything parsed, as one SensorLog. LogfileError when no line had sensor data
+        (`empty`: the text was empty, which the message says)."""
+        self.end_scan()
+        self.drain()
+        log = self.log
+        for tag in _WIDTHS:
+            setattr(log, tag.lower(), np.concatenate([getattr(p, tag.lower())
+                                                      for p in self._all]))
+        log.wifi = [scan for p in self._all for scan in p.wifi]
+        for part in self._all:
+            for tag, rows in part.other.items():
+                log.other.setdefault(tag, []).extend(rows)
+        self._all = []
+        name = log.path
+        if not any(log.counts[tag] for tag in SENSOR_TAGS):
+            if empty:
+                raise LogfileError(f'{name}: empty logfile')
+            first = min(log.first_skipped.values(), default=None)
+            where = f' (first bad line {first[0]}: {first[1]!r})' if first else ''
+            raise LogfileError(f'{name}: no usable sensor line{where}')
+        return log
