@@ -169,6 +169,7 @@ class EvaalSession:
         self.result = EvaalResult(trial=args.trial,
                                   mode='offline' if args.offline else 'online')
         self.hook = getattr(args, 'before_request', None)  # tests: called before each call
+        self._stalled_at = -1  # rows received when a wait for a row last gave up
 
     def say(self, text: str) -> None:
         if not self.args.quiet:
@@ -295,12 +296,14 @@ class EvaalSession:
         rows = listener.rows
         reached = source.window_reached(self.model)
         grid = None if reached is None else last_grid_time(t0, period, reached)
-        if grid is not None:
+        # After a row that never came, wait again only once the graph has moved on.
+        if grid is not None and len(rows) != self._stalled_at:
             deadline = time.monotonic() + STALL_S
             while not rows or rows[-1].t < grid - 1e-9:
                 self.run_checks.check(f'waiting for the row at {grid:.3f}')
                 if time.monotonic() > deadline:
                     self.result.late += 1
+                    self._stalled_at = len(rows)
                     break
                 time.sleep(0.0005)
         if not rows:  # nothing out of the graph yet: the initial position
