@@ -349,6 +349,11 @@ def main() -> int:
                  '`benchmarks/bench_executor.py`: 20000 sensor_msgs/Imu, subscriber CPU time / '
                  'messages; the nodes use events'))
 
+    from bench_evaal import evaal_rows  # EvaalAPI rows (issue 10), its own script
+
+    say('EvaalAPI client against the local test server')
+    rows += evaal_rows(Path(model), logs, tmp)
+
     table = ['| metric | value | target | how measured |', '| --- | --- | --- | --- |']
     table += [f'| {a} | {b} | {c} | {d} |' for a, b, c, d in rows]
     head = (f'# ipin-loc benchmarks\n\nMachine: {machine()}. Date: '

@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     speed.add_argument('--max', action='store_true',
                        help='ask as fast as the graph keeps up (testing trials)')
     speed.add_argument('--rate', type=float, default=1.0, metavar='R',
-                       help='calls per horizon of wall time (default 1: real time)')
+                       help='pace: trial seconds per wall second, one call per horizon / R '
+                       'wall seconds (default 1: real time, like a phone)')
     parser.add_argument('--horizon', type=float, default=DEFAULT_HORIZON_S, metavar='S',
                         help=f'seconds of data per call (default {DEFAULT_HORIZON_S:g})')
     parser.add_argument('--offline', action='store_true',
