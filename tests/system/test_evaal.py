@@ -12,6 +12,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from ipin_loc_msgs_py import topics
+
+from ipin_loc_nodes.bag.reader import read_summary
 from ipin_loc_nodes.data.estimates import read_est_csv, write_est_csv
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.model import Model
@@ -81,10 +84,13 @@ def test_online_at_max_is_causal_and_scores_like_batch(ros_env, server, test_log
 def test_offline_posts_the_batch_track_of_the_served_lines(ros_env, server, tiny_bundle,
                                                            tmp_path):
     model = Model.load(tiny_bundle)
-    args = evaal_args(server, 'sim_offline', tiny_bundle, tmp_path, ros_env, offline=True)
+    args = evaal_args(server, 'sim_offline', tiny_bundle, tmp_path, ros_env, offline=True,
+                      record=tmp_path / 'poses.mcap')
     result = run_evaal(args, model)
     trial = server.trials['sim_offline']
     assert trial.state == 'finished' and len(trial.est) == len(result.estimates) > 200
+    recorded = read_summary(args.record)
+    assert recorded.topics[topics.PROJECTED_POSE].message_count == len(result.estimates)
     # The batch path on exactly what the server served (its initial position at its first
     # line) gives the same rows.
     served = tmp_path / 'served.txt'

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from ipin_loc_nodes.commands.info import format_info
 from ipin_loc_nodes.data.getsensordata import (
     SENSOR_TAGS,
+    LineParser,
     LogfileError,
     parse_logfile,
     parse_text,
@@ -193,3 +194,23 @@ def test_largest_real_log_parses_completely(real_logs_dir):
     assert len(log.acce) > 10_000
     assert set(SENSOR_TAGS) <= set(log.counts)
     assert not log.skipped
+
+
+def test_line_parser_drained_in_pieces_gives_the_whole_file(sim_logfile):
+    """The live sources' path: the same lines fed to one LineParser and drained in pieces
+    give, concatenated, what parse_logfile gives for the file."""
+    whole = parse_logfile(sim_logfile)
+    parser = LineParser('live')
+    parts = []
+    for i, line in enumerate(sim_logfile.read_text().splitlines()):
+        parser.feed(line)
+        if i % 997 == 996:
+            parts.append(parser.drain(keep=False))
+    parser.end_scan()  # the end of the input ends the last scan
+    parts.append(parser.drain(keep=False))
+    for tag in ('acce', 'gyro', 'magn', 'ahrs', 'pres', 'posi'):
+        got = np.concatenate([getattr(p, tag) for p in parts])
+        assert np.array_equal(got, getattr(whole, tag)), tag
+    # A drain does not end the scan being read: it comes out whole with the next piece.
+    assert [s for p in parts for s in p.wifi] == whole.wifi and len(whole.wifi) > 10
+    assert parser.counts == whole.counts and parser.skipped == whole.skipped

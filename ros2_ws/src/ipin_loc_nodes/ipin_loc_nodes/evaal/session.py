@@ -309,7 +309,7 @@ class EvaalSession:
         if not rows:  # nothing out of the graph yet: the initial position
             first = self.result.estimates[0][1]
             return MapPose(t, first.x, first.y, first.floor)
-        return extrapolate(list(rows), t)
+        return extrapolate(rows[-3:], t)  # the rows so far are all stamped before t
 
     def _offline(self, listener: RunListener, source: _Source, initial: Position) -> None:
         wall0 = time.monotonic()
