@@ -28,8 +28,8 @@ def test_demo_streams_the_test_log_and_prints_every_stage(ros_env, tmp_path):
 
     out = tmp_path / 'demo'
     proc = subprocess.run([sys.executable, '-m', 'ipin_loc_nodes.cli', 'demo', '--epochs', '2',
-                           '--out', str(out)], env=ros_env, capture_output=True, text=True,
-                          timeout=600)
+                           '--train-walks', '4', '--route-repeats', '1', '--out', str(out)],
+                          env=ros_env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     text = proc.stdout
     for n in range(1, 6):

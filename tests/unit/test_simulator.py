@@ -58,6 +58,7 @@ def test_files_and_names(sim):
     assert [p.name for p in paths] == ['sim_train_01.txt', 'sim_train_02.txt', 'sim_test_01.txt']
     assert building['logs'] == {'train': ['sim_train_01.txt', 'sim_train_02.txt'],
                                 'test': ['sim_test_01.txt']}
+    assert 'routes' not in building  # route_repeats 1: every walk on a route of its own
     assert 2 <= len(building['floors']) <= 3
     assert 20 <= len(building['access_points']) <= 80
     assert any(e['kind'] == 'stairs' for e in building['edges'])
@@ -105,6 +106,37 @@ def test_same_seed_identical_other_seed_different(tmp_path):
     building = [(tmp_path / d / 'building.json').read_bytes() for d in 'ab']
     assert building[0] == building[1]
     assert a[0].read_bytes() != a[1].read_bytes()  # train and test are different walks
+
+
+def test_repeated_routes_walk_the_same_landmarks_like_trial_repetitions(tmp_path):
+    paths = simulate(tmp_path, seed=5, n_train=4, n_test=2, duration_s=120.0, route_repeats=2)
+    logs = {p.name: parse_logfile(p) for p in paths}
+    routes = json.loads((tmp_path / 'building.json').read_text())['routes']
+    assert routes == {'sim_train_01.txt': 0, 'sim_train_02.txt': 0, 'sim_train_03.txt': 1,
+                      'sim_train_04.txt': 1, 'sim_test_01.txt': 0, 'sim_test_02.txt': 1}
+
+    def landmarks(name):  # (lat, lon, floor) of every POSI row, in order
+        return logs[name].posi[:, 2:5]
+
+    pairs = [('train_01', 'train_02'), ('train_01', 'test_01'), ('train_03', 'train_04'),
+             ('train_03', 'test_02')]
+    for a, b in ((f'sim_{a}.txt', f'sim_{b}.txt') for a, b in pairs):
+        assert len(landmarks(a)) >= 5 and np.array_equal(landmarks(a), landmarks(b)), (a, b)
+        # another walker: its own calibration phase, pace and sensors
+        assert abs(logs[a].posi[0, 0] - logs[b].posi[0, 0]) > 0.01
+        assert not np.allclose(np.diff(logs[a].posi[:, 0]), np.diff(logs[b].posi[:, 0]),
+                               atol=0.05)
+        assert not logs[a].acce[:100, 1:].tolist() == logs[b].acce[:100, 1:].tolist()
+    assert not np.array_equal(landmarks('sim_train_01.txt')[:5], landmarks('sim_train_03.txt')[:5])
+    # a repetition keeps the protocol: straight legs between landmarks, pauses where it paused
+    for log in logs.values():
+        assert not log.skipped and log.missing_sensors == []
+        assert np.all(np.diff(log.posi[:, 0]) > 0.0)
+    again = simulate(tmp_path / 'again', seed=5, n_train=4, n_test=2, duration_s=120.0,
+                     route_repeats=2)
+    assert [p.read_bytes() for p in again] == [p.read_bytes() for p in paths]
+    with pytest.raises(ValueError, match='route_repeats'):
+        simulate(tmp_path, seed=1, route_repeats=0)
 
 
 def test_straight_between_landmarks_and_turns_at_landmarks(sim):
@@ -240,3 +272,7 @@ def test_cli_writes_the_logs(tmp_path, capsys):
     printed = capsys.readouterr().out.split()
     assert printed == [str(out / n) for n in ('sim_train_01.txt', 'sim_test_01.txt',
                                               'building.json')]
+    assert main(['simulate', '--out', str(tmp_path / 'rep'), '--seed', '5', '--train-logs', '2',
+                 '--test-logs', '1', '--duration', '110', '--route-repeats', '2']) == 0
+    routes = json.loads((tmp_path / 'rep' / 'building.json').read_text())['routes']
+    assert routes == {'sim_train_01.txt': 0, 'sim_train_02.txt': 0, 'sim_test_01.txt': 0}

@@ -2,8 +2,13 @@
 stream each test log through the ROS 2 graph with the MCAP player (`ipin-loc run`, not
 --batch), and print the error of every stage plus a trajectory PNG per test log.
 
-With --data DIR (a folder of GetSensorData logs with landmarks, e.g. the IPIN 2023 logs) it
-trains on the validation split's training logs and tests on the logs matching --val-pattern.
+Simulated (the default): one building, --train-walks training walks in groups of
+--route-repeats on one route each (like the repetitions of a real trial) and --test-walks test
+walks that repeat those routes, as the IPIN 2023 repetition03 logs repeat repetitions 01 and 02.
+
+With --data DIR (a folder of GetSensorData logs with landmarks, e.g. the IPIN 2023 logs, or the
+dataset folder holding them in logfiles/) it trains on the validation split's training logs and
+tests on the logs matching --val-pattern.
 """
 
 from __future__ import annotations
@@ -46,6 +51,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='replay speed for the graph (default: --max)')
     parser.add_argument('--max-test-logs', type=int, default=None, metavar='N',
                         help='stream at most N test logs (default: all)')
+    sim = parser.add_argument_group('simulated data (without --data)')
+    sim.add_argument('--train-walks', type=int, default=16, metavar='K',
+                     help='simulated training walks (default 16)')
+    sim.add_argument('--test-walks', type=int, default=1, metavar='M',
+                     help='simulated test walks, each streamed through the graph (default 1)')
+    sim.add_argument('--walk-duration', type=float, default=200.0, metavar='S',
+                     help='approximate length of each simulated walk in seconds, including '
+                     'the 40-80 s calibration phase (default 200)')
+    sim.add_argument('--route-repeats', type=int, default=4, metavar='R',
+                     help='training walks per route, like the repetitions of a real trial; '
+                     'each test walk repeats a training route (default 4; 1: every walk '
+                     'on a route of its own)')
 
 
 def _step(n: int, total: int, text: str) -> None:
@@ -58,12 +75,25 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     total = 5
     if args.data:
-        _step(1, total, f'logs from {args.data}')
-        train_paths, test_paths = split_validation(find_logs([args.data]), args.val_pattern)
+        data = Path(args.data)
+        if data.is_dir() and not any(data.glob('*.txt')) and (data / 'logfiles').is_dir():
+            data = data / 'logfiles'  # the dataset folder of ../shared/data/ipin2023/README.md
+        _step(1, total, f'logs from {data}')
+        try:
+            train_paths, test_paths = split_validation(find_logs([data]), args.val_pattern)
+        except FileNotFoundError as exc:
+            print(f'ipin-loc demo: {exc}', file=sys.stderr)
+            return 2
     else:
-        _step(1, total, f'simulating a building and 5 walks (seed {args.seed})')
-        sim = out / 'sim'
-        paths = simulate(sim, seed=args.seed, n_train=4, n_test=1)
+        _step(1, total, f'simulating a building and {args.train_walks + args.test_walks} walks '
+              f'(seed {args.seed})')
+        try:
+            paths = simulate(out / 'sim', seed=args.seed, n_train=args.train_walks,
+                             n_test=args.test_walks, duration_s=args.walk_duration,
+                             route_repeats=args.route_repeats)
+        except ValueError as exc:
+            print(f'ipin-loc demo: {exc}', file=sys.stderr)
+            return 2
         train_paths = [p for p in paths if 'train' in p.name]
         test_paths = [p for p in paths if 'test' in p.name]
     if args.max_test_logs:

@@ -1,5 +1,6 @@
 """Write synthetic GetSensorData logs of a made-up multi-floor building (train and test walks on
-the same corridor graph) plus building.json; one seed gives byte-identical files."""
+the same corridor graph, optionally repeating routes) plus building.json; one seed gives
+byte-identical files."""
 
 from __future__ import annotations
 
@@ -21,12 +22,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--duration', type=float, default=200.0, metavar='S',
                         help='approximate length of each log in seconds, including the 40-80 s '
                         'calibration phase (default 200, at least 100)')
+    parser.add_argument('--route-repeats', type=int, default=1, metavar='R',
+                        help='training logs per route, like the repetitions of a real trial, '
+                        'and every test log one more repetition of a training route (default '
+                        '1: every log on a route of its own)')
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         paths = simulate(args.out, args.seed, n_train=args.train_logs, n_test=args.test_logs,
-                         duration_s=args.duration)
+                         duration_s=args.duration, route_repeats=args.route_repeats)
     except (ValueError, OSError) as exc:
         print(f'ipin-loc simulate: {exc}', file=sys.stderr)
         return 2

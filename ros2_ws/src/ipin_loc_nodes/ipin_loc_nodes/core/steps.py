@@ -4,6 +4,7 @@ step-following pseudo labels follow."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import butter, find_peaks, sosfiltfilt
@@ -22,9 +23,16 @@ class StepDetectorConfig:
     amplitude_half_s: float = 0.35  # a_max - a_min of a step over +- this around its peak
 
 
+@lru_cache(maxsize=16)
+def _lowpass_sos(rate_hz: float, cutoff_hz: float) -> np.ndarray:
+    """The filter design, made once per rate (designing it for every window cost more than
+    the filtering); callers get a copy, as scipy's filter wants a writable array."""
+    return butter(4, cutoff_hz, fs=rate_hz, output='sos')
+
+
 def _lowpass(acc_norm: np.ndarray, rate_hz: float, cutoff_hz: float) -> np.ndarray:
-    sos = butter(4, cutoff_hz, fs=rate_hz, output='sos')
-    return sosfiltfilt(sos, np.asarray(acc_norm, dtype=float))
+    return sosfiltfilt(_lowpass_sos(float(rate_hz), float(cutoff_hz)).copy(),
+                       np.asarray(acc_norm, dtype=float))
 
 
 def detect_steps(acc_norm: np.ndarray, rate_hz: float,

@@ -38,11 +38,20 @@ __all__ = ['simulate']
 
 
 def simulate(out_dir: Path, seed: int, n_train: int = 4, n_test: int = 1,
-             duration_s: float = 200.0) -> list[Path]:
+             duration_s: float = 200.0, route_repeats: int = 1) -> list[Path]:
     """Write `sim_train_XX.txt`, `sim_test_XX.txt` and `building.json` into out_dir; return the
-    logfile paths (train first). Logs last about duration_s (landmarks end at a node)."""
+    logfile paths (train first). Logs last about duration_s (landmarks end at a node).
+
+    route_repeats 1: every walk, test walks included, has a route of its own (test walks on
+    unseen routes). R > 1: like the real trials and their repetitions, consecutive training
+    walks come in groups of R walkers on one route, and test walk j is one more repetition of
+    group j's route (j modulo the number of groups), as the IPIN 2023 repetition03 logs repeat
+    repetitions 01 and 02; a repetition takes as long as its walker needs for the route.
+    """
     if n_train < 0 or n_test < 0 or n_train + n_test == 0:
         raise ValueError(f'need at least one log (got {n_train} train, {n_test} test)')
+    if route_repeats < 1:
+        raise ValueError(f'route_repeats must be at least 1 (got {route_repeats})')
     if duration_s < MIN_DURATION_S:
         raise ValueError(f'duration {duration_s:g} s is shorter than {MIN_DURATION_S:g} s: the '
                          'calibration phase alone takes 40-80 s')
@@ -52,15 +61,29 @@ def simulate(out_dir: Path, seed: int, n_train: int = 4, n_test: int = 1,
     building = make_building(np.random.default_rng(streams[0]))
     names = [f'sim_train_{i + 1:02d}.txt' for i in range(n_train)]
     names += [f'sim_test_{i + 1:02d}.txt' for i in range(n_test)]
-    paths = []
+    group = _route_groups(n_train, n_test, route_repeats)
+    paths, routes = [], {}
     for index, (name, stream) in enumerate(zip(names, streams[1:])):
-        text = simulate_log(building, np.random.default_rng(stream),
-                            creation_date(seed, index), duration_s)
+        text, route = simulate_log(building, np.random.default_rng(stream),
+                                   creation_date(seed, index), duration_s,
+                                   follow=routes.get(group[index]))
+        routes.setdefault(group[index], route)
         path = out_dir / name
         path.write_text(text, encoding='utf-8')
         paths.append(path)
     info = building.to_dict()
     info['seed'] = seed
     info['logs'] = {'train': names[:n_train], 'test': names[n_train:]}
+    if route_repeats > 1:
+        info['routes'] = {name: g for name, g in zip(names, group)}
     (out_dir / 'building.json').write_text(json.dumps(info, indent=1) + '\n', encoding='utf-8')
     return paths
+
+
+def _route_groups(n_train: int, n_test: int, route_repeats: int) -> list[int]:
+    """The route index of every log (train first): each walk its own route when route_repeats
+    is 1, else training walks in groups of route_repeats and test walk j on group j's route."""
+    if route_repeats == 1 or n_train == 0:
+        return list(range(n_train + n_test))
+    n_groups = -(-n_train // route_repeats)
+    return [i // route_repeats for i in range(n_train)] + [j % n_groups for j in range(n_test)]

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from ipin_loc_nodes.sim.building import BUILDING_ID, WIFI_CUTOFF_DBM, Building
 from ipin_loc_nodes.sim.motion import FINE_HZ, Motion, simulate_motion, slow_noise
-from ipin_loc_nodes.sim.route import Walker, plan_route
+from ipin_loc_nodes.sim.route import Route, Walker, follow_route, plan_route
 
 PA_PER_M = 12.0  # barometric gradient near sea level
 
@@ -113,10 +113,12 @@ def creation_date(seed: int, index: int) -> str:
 
 
 def simulate_log(building: Building, rng: np.random.Generator, created: str,
-                 duration_s: float = 200.0) -> str:
-    """One GetSensorData logfile (text) of a new walker on a new route in `building`."""
+                 duration_s: float = 200.0, follow: Route | None = None) -> tuple[str, Route]:
+    """(GetSensorData logfile text, its route) of a new walker in `building`, on a new route
+    of about duration_s, or walking `follow`'s route again (a repetition of that trial)."""
     walker = Walker.draw(rng)
-    route = plan_route(building, walker, rng, duration_s)
+    route = (plan_route(building, walker, rng, duration_s) if follow is None
+             else follow_route(building, walker, rng, follow))
     motion = simulate_motion(route, walker, rng)
     t_end = motion.t[-1]
     boot = rng.uniform(1000.0, 90000.0)  # SensorTimestamp: seconds since phone boot
@@ -198,7 +200,7 @@ def simulate_log(building: Building, rng: np.random.Generator, created: str,
     times, ranks = np.concatenate(out_t), np.concatenate(out_rank)
     order = np.lexsort((np.arange(len(times)), ranks, times))
     body = [out_lines[i] for i in order.tolist()]
-    return '\n'.join(_header(created) + body) + '\n'
+    return '\n'.join(_header(created) + body) + '\n', route
 
 
 def _wifi_lines(building: Building, motion: Motion, rng: np.random.Generator,

@@ -1,6 +1,7 @@
 """A walker and the route it walks: shortest paths on the building's graph between random
 targets, straight between nodes, a landmark (POSI) at every node reached, pauses at some of
-them, after a calibration phase and a static phase like the real logs.
+them, after a calibration phase and a static phase like the real logs. A route can be walked
+again by another walker (`follow_route`), as the real trials are repeated.
 """
 
 from __future__ import annotations
@@ -60,8 +61,7 @@ def plan_route(building: Building, walker: Walker, rng: np.random.Generator,
     n = len(xyz)
     a, b = building.edges.T
     graph = csr_matrix((np.r_[lengths, lengths], (np.r_[a, b], np.r_[b, a])), shape=(n, n))
-    stairs = {frozenset(map(int, e)) for e, k in zip(building.edges, building.edge_kind)
-              if k == 'stairs'}
+    stairs = _stairs_edges(building)
     calib = rng.uniform(*CALIBRATION_S)
     static = rng.uniform(*CALIBRATION_S)
     t_walk0 = calib + static
@@ -87,17 +87,8 @@ def plan_route(building: Building, walker: Walker, rng: np.random.Generator,
         while path[-1] != node:
             path.append(int(pred[path[-1]]))
         for nxt in reversed(path[:-1]):
-            on_stairs = frozenset((node, nxt)) in stairs
-            speed_var = rng.uniform(0.94, 1.06)
-            if on_stairs:
-                step_hz = walker.stairs_hz * speed_var
-                speed = step_hz * STAIRS_RUN_M / STAIRS_STEPS
-                dist = np.linalg.norm(xyz[nxt, :2] - xyz[node, :2])
-            else:
-                step_hz = walker.step_hz * speed_var
-                speed = step_hz * walker.step_m
-                dist = np.linalg.norm(xyz[nxt] - xyz[node])
-            t += dist / speed
+            duration, step_hz = _walk_leg(walker, rng, xyz, stairs, node, nxt)
+            t += duration
             knots_t.append(t)
             knots_node.append(nxt)
             moving.append(True)
@@ -115,10 +106,60 @@ def plan_route(building: Building, walker: Walker, rng: np.random.Generator,
                 hz.append(0.0)
                 lm_t.append(t)
                 lm_node.append(node)
-    knots_t.append(t + tail)
-    knots_node.append(node)
-    moving.append(False)
-    hz.append(0.0)
-    return Route(t=np.array(knots_t), xyz=xyz[knots_node], moving=np.array(moving),
-                 step_hz=np.array(hz), landmark_t=np.array(lm_t),
-                 landmark_node=np.array(lm_node), calibration_end=calib)
+    return _standing_end(xyz, knots_t, knots_node, moving, hz, t + tail, lm_t, lm_node, calib)
+
+
+def _standing_end(xyz: np.ndarray, knots_t: list[float], knots_node: list[int],
+                  moving: list[bool], hz: list[float], t_end: float, lm_t: list[float],
+                  lm_node: list[int], calib: float) -> Route:
+    """The route from its knots, standing at the last node until t_end."""
+    return Route(t=np.array(knots_t + [t_end]), xyz=xyz[knots_node + knots_node[-1:]],
+                 moving=np.array(moving + [False]), step_hz=np.array(hz + [0.0]),
+                 landmark_t=np.array(lm_t), landmark_node=np.array(lm_node),
+                 calibration_end=calib)
+
+
+def _stairs_edges(building: Building) -> set[frozenset[int]]:
+    return {frozenset(map(int, e)) for e, k in zip(building.edges, building.edge_kind)
+            if k == 'stairs'}
+
+
+def _walk_leg(walker: Walker, rng: np.random.Generator, xyz: np.ndarray,
+              stairs: set[frozenset[int]], node: int, nxt: int) -> tuple[float, float]:
+    """(seconds, step rate) of one straight leg node -> nxt at this walker's gait, +-6 %."""
+    speed_var = rng.uniform(0.94, 1.06)
+    if frozenset((node, nxt)) in stairs:
+        step_hz = walker.stairs_hz * speed_var
+        return float(np.linalg.norm(xyz[nxt, :2] - xyz[node, :2])
+                     / (step_hz * STAIRS_RUN_M / STAIRS_STEPS)), step_hz
+    step_hz = walker.step_hz * speed_var
+    return float(np.linalg.norm(xyz[nxt] - xyz[node]) / (step_hz * walker.step_m)), step_hz
+
+
+def follow_route(building: Building, walker: Walker, rng: np.random.Generator,
+                 route: Route) -> Route:
+    """Another walk of `route`'s landmark sequence (the same nodes in the same order, pausing
+    where it paused) at this walker's gait, with its own calibration and static phases, speed
+    variation and pause lengths: a repetition of a trial. Its length follows from the walker's
+    speed, not from a duration."""
+    xyz = building.node_xyz()
+    stairs = _stairs_edges(building)
+    calib = rng.uniform(*CALIBRATION_S)
+    static = rng.uniform(*CALIBRATION_S)
+    t = calib + static
+    tail = rng.uniform(1.5, 4.0)
+    nodes = route.landmark_node.tolist()
+    knots_t, knots_node, moving, hz = [0.0, t], [nodes[0], nodes[0]], [False], [0.0]
+    lm_t = [t]
+    for node, nxt in zip(nodes, nodes[1:]):
+        if nxt == node:  # a pause where the first walk paused
+            duration, step_hz = rng.uniform(3.0, 15.0), 0.0
+        else:
+            duration, step_hz = _walk_leg(walker, rng, xyz, stairs, node, nxt)
+        t += duration
+        knots_t.append(t)
+        knots_node.append(nxt)
+        moving.append(nxt != node)
+        hz.append(step_hz)
+        lm_t.append(t)
+    return _standing_end(xyz, knots_t, knots_node, moving, hz, t + tail, lm_t, nodes, calib)
