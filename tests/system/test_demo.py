@@ -23,33 +23,52 @@ def _png_is_a_picture(path) -> None:
     assert float(np.std(img[..., :3])) > 0.05  # not a blank canvas
 
 
-def test_demo_streams_the_test_log_and_prints_every_stage(ros_env, tmp_path):
-    from ipin_loc_nodes.data.estimates import read_est_csv
+# `make demo` with less data so that it stays a test: 8 training walks of 150 s (two routes, four
+# walkers each), 10 deep PDR epochs, two test walks repeating those routes.
+SMALL_DEMO = ['--train-walks', '8', '--route-repeats', '4', '--walk-duration', '150',
+              '--test-walks', '2', '--epochs', '10']
 
-    out = tmp_path / 'demo'
-    proc = subprocess.run([sys.executable, '-m', 'ipin_loc_nodes.cli', 'demo', '--epochs', '2',
-                           '--train-walks', '4', '--route-repeats', '1', '--out', str(out)],
-                          env=ros_env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    text = proc.stdout
-    for n in range(1, 6):
-        assert f'=== [{n}/5]' in text
+
+def _rows(text: str) -> dict[str, tuple[float, ...]]:
+    """The demo's table: stage -> (n, mean, median, p75, p90)."""
     rows = {}
     for label in STAGES:
         m = re.search(re.escape(label) + r'\s+(\d+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)',
                       text)
         assert m, f'no row {label!r} in:\n{text}'
         rows[label] = tuple(float(v) for v in m.groups())
-    n_scored = rows['ROS 2 graph output (EST.csv)'][0]
-    assert n_scored > 5 and all(r[0] == n_scored for r in rows.values())
+    return rows
+
+
+def test_demo_streams_the_test_walks_and_every_stage_does_its_job(ros_env, tmp_path):
+    from ipin_loc_nodes.data.estimates import read_est_csv
+
+    out = tmp_path / 'demo'
+    proc = subprocess.run([sys.executable, '-m', 'ipin_loc_nodes.cli', 'demo', *SMALL_DEMO,
+                           '--out', str(out)], env=ros_env, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    text = proc.stdout
+    for n in range(1, 6):
+        assert f'=== [{n}/5]' in text
+    assert '8 training logs, 2 test logs' in text
+    assert text.count('real-time factor') == 2  # each test walk streamed, not --batch
+    rows = _rows(text)
+    pdr, wifi, kf, projected, graph = (rows[label] for label in STAGES)
+    assert graph[0] > 15 and all(r[0] == graph[0] for r in rows.values())
     # the streamed EST.csv scores exactly like the batch replay of the same core objects
-    assert rows['ROS 2 graph output (EST.csv)'] == rows['KF + projection (batch)']
+    assert graph == projected
     assert 'streaming vs batch: max position difference 0.00e+00 m' in text
-    assert rows['ROS 2 graph output (EST.csv)'][3] < 25.0  # p75 of a 2-epoch model
-    assert 'real-time factor' in text  # the run's summary line, streamed, not --batch
-    est = read_est_csv(out / 'est' / 'sim_test_01.csv')
-    assert len(est) > 100 and np.allclose(np.diff(est.t), 0.5, atol=1e-6)
-    _png_is_a_picture(out / 'trajectories' / 'sim_test_01.png')
+    # every stage does its job (p75, metres; a wrong floor alone would cost 15 m):
+    assert wifi[3] < 6.0  # the VAE places scans without drift
+    assert kf[3] < 0.8 * pdr[3]  # WiFi corrects the drift of the dead reckoning
+    assert kf[3] < 2.0 * wifi[3]  # the fusion stays near WiFi's noise: it adds no drift
+    assert graph[3] <= 1.05 * kf[3]  # projecting onto the training paths does not hurt
+    assert graph[3] < 5.0  # 3.85 m measured; PDR alone 12.2 m, a wrong floor 15 m
+    for name in ('sim_test_01', 'sim_test_02'):
+        est = read_est_csv(out / 'est' / f'{name}.csv')
+        assert len(est) > 100 and np.allclose(np.diff(est.t), 0.5, atol=1e-6)
+        _png_is_a_picture(out / 'trajectories' / f'{name}.png')
 
 
 def test_ablation_rows_are_what_run_and_eval_give(sim_dir, tmp_path, capsys):
