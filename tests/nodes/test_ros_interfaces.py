@@ -100,6 +100,12 @@ def test_live_nodes_take_best_effort_sensors_and_rviz_initial_pose(ros_env, harn
                 odom_pub.publish(conversions.odom_to_msg(pose, 'odom'))
             time.sleep(0.002)
         wait_for(lambda: len(fused) >= 10, 60, 'fused poses from the live kalman_fusion')
+        # every other /initialpose publisher matches too: latched, and BEST_EFFORT
+        for profile in (qos.LATCHED, QoSProfile(depth=1, durability=DurabilityPolicy.VOLATILE,
+                                                reliability=ReliabilityPolicy.BEST_EFFORT)):
+            other = harness.node.create_publisher(PoseWithCovarianceStamped,
+                                                  topics.INITIAL_POSE, profile)
+            wait_for(lambda o=other: o.get_subscription_count() >= 1, 30, f'{profile} matched')
         assert all(p.poll() is None for p in procs)
     finally:
         outs = [stop_node(p) for p in procs]
