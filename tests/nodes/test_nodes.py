@@ -376,5 +376,11 @@ def test_projection_node_lands_on_a_training_path(ros_env, harness, tiny_bundle)
         assert (p.x, p.y) == projector.project(100.0 + i, *queries[i], floor)
         assert p.z == model.frame.floor_to_z(floor)
         after.append(off_path(p.x, p.y))
-    before = [off_path(*q) for q in queries]
-    assert max(after) < 1.0 and np.mean(after) < 0.5 * np.mean(before)
+    before = np.array([off_path(*q) for q in queries])
+    after = np.array(after)
+    near = before <= projector.hold_distance_m  # pulled onto the paths in full
+    far = before >= projector.release_distance_m  # implausibly far: let go
+    assert near.sum() >= 5
+    assert max(after[near]) < 1.0 and np.mean(after[near]) < 0.5 * np.mean(before[near])
+    assert np.allclose(after[far], before[far])
+    assert np.all(after <= before + 1e-9)
