@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from ipin_loc_nodes.offline.training import TrainConfig, find_logs, load_logs, train_bundle
+from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.domain_lease import lease_domain
 from ipin_loc_nodes.sim import simulate
 
@@ -50,7 +51,8 @@ def ros_env(monkeypatch) -> dict:
     ROS_DOMAIN_ID is leased for the test, so that no other ipin-loc graph here (a demo, a
     benchmark, another test run) picks it meanwhile."""
     with lease_domain() as lease:
-        env = {'ROS_DOMAIN_ID': str(lease.id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+        env = {'ROS_DOMAIN_ID': str(lease.id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+               **use_profile({})}
         for k, v in env.items():
             monkeypatch.setenv(k, v)
         yield {**os.environ, **env}

@@ -58,10 +58,35 @@ def test_missing_weights_and_shape_mismatch(tmp_path):
     out = _save(tmp_path)
     torch.save({'w': torch.zeros(3, 3), 'b': torch.zeros(2)}, out / 'pdr.pt')
     with pytest.raises(BundleError, match=r'pdr\.pt: tensor shapes do not match .*w'):
-        load_bundle(out)
+        load_bundle(out).component('pdr')
     (out / 'pdr.pt').unlink()
     with pytest.raises(BundleError, match=r'pdr\.pt: model file not found'):
-        load_bundle(out)
+        load_bundle(out)  # a missing file: at once, not on first use
     (out / 'pdr.pt').write_bytes(b'garbage')
     with pytest.raises(BundleError, match=r'pdr\.pt: cannot load model weights'):
-        load_bundle(out)
+        load_bundle(out).component('pdr')
+
+
+def test_array_components_load_without_torch_and_old_bundles_still_load(tmp_path):
+    """A component of plain arrays is also written as .npz and read with numpy alone (a node
+    without a network never imports torch); a bundle without the .npz reads its .pt."""
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    arrays = {'xy': np.arange(6, dtype=np.float64).reshape(3, 2)}
+    manifest = {'frame': LocalFrame(49.46, 11.11).to_dict()}
+    out = save_bundle(tmp_path / 'm', manifest, {'paths': Component(arrays, {'k': 1}, True)})
+    assert (out / 'paths.npz').is_file() and (out / 'paths.pt').is_file()
+    code = ('import sys; from ipin_loc_nodes.data.model_bundle import load_bundle; '
+            f'c = load_bundle({str(out)!r}).component("paths"); '
+            'print(c.state["xy"].sum(), "torch" in sys.modules)')
+    res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True)
+    assert res.stdout.split() == ['15.0', 'False']
+    m = json.loads((out / 'manifest.json').read_text())
+    del m['components']['paths']['arrays']  # as written before the .npz
+    (out / 'manifest.json').write_text(json.dumps(m))
+    old = load_bundle(out).component('paths')
+    assert np.array_equal(old.state['xy'].numpy(), arrays['xy']) and not old.arrays

@@ -58,3 +58,39 @@ def test_reorder_buffer_holds_at_most_max_events_dropping_the_oldest():
     assert buf.pop_ready() == [('odom', 'o2'), ('pressure', 'p3')]  # o4 waits for pressure
     with pytest.raises(ValueError, match='max_events must be >= 1'):
         ReorderBuffer(('odom',), gating=('odom',), wifi_kind='wifi', max_events=0)
+
+
+def test_replay_never_goes_on_without_an_input_and_waits_for_scans_on_marks():
+    """Replay: however long an input is silent, the buffer waits; a scan that is still on its
+    way holds back what comes after it until the marks say none is missing."""
+    now = [0.0]
+    buf = ReorderBuffer(('pressure', 'wifi', 'odom', 'end'), gating=('odom', 'pressure'),
+                        wifi_kind='wifi', lag_s=2.0, clock=lambda: now[0], replay=True)
+    buf.complete('scan', int(1.0e9))  # the player: the next scan is stamped 1.0
+    buf.push('pressure', 0.5, 'p0.5')
+    buf.push('odom', 0.5, 'o0.5')
+    buf.push('pressure', 2.0, 'p2')
+    buf.push('odom', 1.5, 'o1.5')
+    assert buf.pop_ready() == [('pressure', 'p0.5'), ('odom', 'o0.5')]
+    now[0] = 100.0  # a busy machine: the scan at 1.0 is late, not absent
+    assert buf.pop_ready() == []
+    assert not buf.waived
+    buf.push('wifi', 1.0, 'w1.0')  # its fix overtakes the scan (other writer, other path)
+    buf.announce_scan(int(1.0e9))
+    assert buf.pending_scans == 0
+    buf.complete('scan', int(3.0e9))  # next scan at 3.0
+    assert buf.pop_ready() == [('wifi', 'w1.0'), ('odom', 'o1.5')]  # p2 waits for the PDR
+    now[0] = 1000.0
+    assert buf.pop_ready() == []
+    buf.complete('odom', 2**63 - 1)  # deep_pdr's final mark
+    assert buf.pop_ready() == [('pressure', 'p2')]
+    assert not buf.waived and not buf.late
+
+
+def test_a_fix_before_its_scan_is_not_waited_for_again():
+    buf = ReorderBuffer(('pressure', 'wifi', 'odom'), gating=('odom',), wifi_kind='wifi',
+                        clock=lambda: 0.0)
+    buf.push('wifi', 1.0, 'w1')
+    assert buf.announce_scan(int(1.0e9)) and buf.pending_scans == 0
+    buf.push('odom', 2.0, 'o2')
+    assert buf.pop_ready() == [('wifi', 'w1'), ('odom', 'o2')]

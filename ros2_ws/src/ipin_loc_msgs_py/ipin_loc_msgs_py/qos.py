@@ -28,3 +28,12 @@ DIAGNOSTICS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+# Stream marks (ipin_loc_msgs_py.stream_marks): latched, so a late joiner gets each publisher's
+# latest; deep enough that the marks of several publishers never displace one another.
+MARKS = QoSProfile(
+    depth=100,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

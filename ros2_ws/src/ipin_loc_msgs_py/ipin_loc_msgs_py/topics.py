@@ -18,6 +18,10 @@ CLOCK = '/clock'
 # end on /diagnostics. No pose is made up after the last PDR step.
 END_OF_LOG = '/end_of_log'
 
+# std_msgs/String, a StreamMark (ipin_loc_msgs_py.stream_marks) as JSON: what each publisher
+# has sent, and when a topic ends; the player's marks start it, each node forwards the end.
+STREAM_MARKS = '/stream_marks'
+
 # Between stages and out.
 IMU_WINDOWS = '/imu/windows'
 PDR_POSE = '/pdr/pose'
@@ -30,6 +34,13 @@ DIAGNOSTICS = '/diagnostics'
 # The main output of each node (a runner waits for it to be matched before playing).
 NODE_OUTPUT = {'imu_windower': IMU_WINDOWS, 'deep_pdr': PDR_POSE, 'wifi_locator': WIFI_POSE,
                'kalman_fusion': FUSED_POSE, 'projection': PROJECTED_POSE}
+
+# The streamed inputs of each node (a player waits until each of them is matched: in replay a
+# message lost before matching would be waited for forever).
+NODE_INPUTS = {'imu_windower': (IMU, MAGNETIC_FIELD, STREAM_MARKS),
+               'deep_pdr': (IMU_WINDOWS, STREAM_MARKS), 'wifi_locator': (WIFI,),
+               'kalman_fusion': (WIFI, PDR_POSE, WIFI_POSE, PRESSURE, STREAM_MARKS),
+               'projection': (FUSED_POSE, STREAM_MARKS)}
 
 # The pose topics a recorder keeps.
 POSE_TOPICS = (PDR_POSE, WIFI_POSE, FUSED_POSE, PROJECTED_POSE)

@@ -19,11 +19,12 @@ from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.stream_end import StreamEnd
 
 
 class DeepPdr(Node):
-    def __init__(self) -> None:
-        super().__init__('deep_pdr')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('deep_pdr', **node_options)
         model = load_model(self)
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
@@ -39,7 +40,11 @@ class DeepPdr(Node):
         self.activity_pub = self.create_publisher(Float32, relative(topics.PDR_ACTIVITY),
                                                   qos.STREAM)
         self.diag.watch_publisher(topics.PDR_POSE, self.pose_pub)
-        self.create_subscription(Image, relative(topics.IMU_WINDOWS), self.on_window, qos.STREAM)
+        self.end = StreamEnd(self, self.diag, (topics.IMU_WINDOWS,),
+                             (topics.PDR_POSE, topics.PDR_ACTIVITY))
+        self.create_subscription(Image, relative(topics.IMU_WINDOWS),
+                                 self.end.counting(topics.IMU_WINDOWS, self.on_window),
+                                 qos.STREAM)
 
     def on_window(self, msg: Image) -> None:
         try:

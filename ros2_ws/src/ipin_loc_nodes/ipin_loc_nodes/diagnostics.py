@@ -104,7 +104,9 @@ class NodeDiagnostics:
         if self.error:
             level, message = DiagnosticStatus.ERROR, self.error
             values.append(KeyValue(key='error', value=self.error))
-        return DiagnosticStatus(level=level, name=f'ipin_loc/{self._node.get_name()}',
+        # ipin_loc/<node>, or ipin_loc/<namespace>/<node> for a namespaced graph (one per phone)
+        name = f'ipin_loc{self._node.get_fully_qualified_name()}'
+        return DiagnosticStatus(level=level, name=name,
                                 message=message, hardware_id=HARDWARE_ID, values=values)
 
     def publish(self) -> None:

@@ -17,11 +17,12 @@ from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import declare, declare_config, load_model, relative, run_node
+from ipin_loc_nodes.stream_end import StreamEnd
 
 
 class ImuWindower(Node):
-    def __init__(self) -> None:
-        super().__init__('imu_windower')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('imu_windower', **node_options)
         model = load_model(self, required=False)
         self.config = declare_config(
             self, WindowConfig, defaults=model.window if model is not None else None,
@@ -43,8 +44,12 @@ class ImuWindower(Node):
         self.diag.extra['skipped gaps'] = lambda: self.windower.skipped_gaps
         self.pub = self.create_publisher(Image, relative(topics.IMU_WINDOWS), qos.STREAM)
         self.diag.watch_publisher(topics.IMU_WINDOWS, self.pub)
-        self.create_subscription(Imu, relative(topics.IMU), self.on_imu, qos.STREAM)
-        self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD), self.on_mag,
+        self.end = StreamEnd(self, self.diag, (topics.IMU, topics.MAGNETIC_FIELD),
+                             (topics.IMU_WINDOWS,))
+        self.create_subscription(Imu, relative(topics.IMU),
+                                 self.end.counting(topics.IMU, self.on_imu), qos.STREAM)
+        self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD),
+                                 self.end.counting(topics.MAGNETIC_FIELD, self.on_mag),
                                  qos.STREAM)
 
     def on_imu(self, msg: Imu) -> None:

@@ -8,8 +8,14 @@ that a scan is seen before the poses stamped after it. Nothing is published befo
 /initialpose, nor after one far from every training position of the model (level ERROR on
 /diagnostics). A stamp on /end_of_log is the last event (after everything at or before it):
 once it is released every output is out, and /diagnostics says so at once ('end of log' and the
-published count), which is how `ipin-loc run` knows it has every row. Like the batch path, the
-filter is not flushed: the last row is the last grid time the PDR reached.
+published count). Like the batch path, the filter is not flushed: the last row is the last grid
+time the PDR reached.
+Replay (parameter `replay`, set by `ipin-loc run`): the wall clock never decides. The fusion
+waits for a slow input however long it takes, on in-band evidence only: the player's marks on
+/stream_marks say how many scans were sent and when the next one is stamped, and each
+stream's end (the player's for /wifi and /pressure, deep_pdr's for /pdr/pose). Once every
+input has ended and every event is applied it ends /fused_pose with its own final mark, at
+once, without waiting for /end_of_log or `lag`.
 """
 
 from __future__ import annotations
@@ -22,12 +28,13 @@ from std_msgs.msg import Header, String
 
 from ipin_loc_msgs_py import MessageError, qos, topics
 from ipin_loc_msgs_py.stamps import stamp_to_seconds
+from ipin_loc_msgs_py.stream_marks import END_NS
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.events import EVENT_ORDER
 from ipin_loc_nodes.core.fusion.filter import OutsideModelError, PoseFilter
-from ipin_loc_nodes.core.fusion.reorder import ReorderBuffer
+from ipin_loc_nodes.core.fusion.reorder import SCAN, ReorderBuffer
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
     StartupError,
@@ -37,18 +44,22 @@ from ipin_loc_nodes.node_common import (
     relative,
     run_node,
 )
+from ipin_loc_nodes.stream_end import StreamEnd
 
 ODOM, WIFI, PRESSURE, END = 'odom', 'wifi', 'pressure', 'end'
 RELEASE_PERIOD_S = 0.05
 
 
 class KalmanFusion(Node):
-    def __init__(self) -> None:
-        super().__init__('kalman_fusion')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('kalman_fusion', **node_options)
         model = load_model(self)
         self.config = declare_config(self, FusionConfig, model.fusion)
-        lag_s = declare(self, 'lag', 2.0, 'Wall seconds to wait for a slower input (PDR, '
-                        'pressure, a pending WiFi fix) before going on without it.')
+        lag_s = declare(self, 'lag', 2.0, 'Live only: wall seconds to wait for a slower input '
+                        '(PDR, pressure, a pending WiFi fix) before going on without it.')
+        replay = declare(self, 'replay', False, 'Replay of a recorded log: wait for every input '
+                         'however slow, on the marks of /stream_marks (in-band), never on the '
+                         'wall clock (lag unused), and end once every input has ended.')
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
         max_buffered = declare(self, 'max_buffered_events', 200_000,
@@ -61,10 +72,11 @@ class KalmanFusion(Node):
         self.filter = None
         self.t0 = None
         self.ended_at = None
+        self.inputs_ended = False
         try:
             self.buffer = ReorderBuffer((*EVENT_ORDER, END),
                                         gating=(ODOM, PRESSURE), wifi_kind=WIFI, lag_s=lag_s,
-                                        max_events=max_buffered)
+                                        max_events=max_buffered, replay=replay)
         except ValueError as exc:
             raise StartupError(f'parameter max_buffered_events: {exc}') from None
 
@@ -78,17 +90,21 @@ class KalmanFusion(Node):
         self.pub = self.create_publisher(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
                                          qos.STREAM)
         self.diag.watch_publisher(topics.FUSED_POSE, self.pub)
+        self.end = StreamEnd(self, self.diag, (topics.WIFI, topics.PRESSURE, topics.PDR_POSE),
+                             (topics.FUSED_POSE,), auto=False, on_progress=self._on_progress)
+        counting = self.end.counting
         # /wifi first: the SingleThreadedExecutor serves ready subscriptions in creation order
         # (the EventsExecutor serves them in arrival order, and a scan comes before its fix).
-        self.create_subscription(String, relative(topics.WIFI), self.on_scan, qos.STREAM)
+        self.create_subscription(String, relative(topics.WIFI),
+                                 counting(topics.WIFI, self.on_scan), qos.STREAM)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
                                  self.on_initial_pose, qos.LATCHED)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.PDR_POSE),
-                                 self.on_odom, qos.STREAM)
+                                 counting(topics.PDR_POSE, self.on_odom), qos.STREAM)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.WIFI_POSE),
                                  self.on_wifi, qos.STREAM)
-        self.create_subscription(FluidPressure, relative(topics.PRESSURE), self.on_pressure,
-                                 qos.STREAM)
+        self.create_subscription(FluidPressure, relative(topics.PRESSURE),
+                                 counting(topics.PRESSURE, self.on_pressure), qos.STREAM)
         self.create_subscription(Header, relative(topics.END_OF_LOG), self.on_end, qos.LATCHED)
         self.create_timer(RELEASE_PERIOD_S, self.release,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -137,7 +153,27 @@ class KalmanFusion(Node):
     def on_end(self, msg: Header) -> None:
         t_end = stamp_to_seconds(msg.stamp.sec, msg.stamp.nanosec)
         self.get_logger().info(f'end of log at t={t_end:.3f}')
-        self.buffer.push(END, t_end, t_end)
+        if not self.buffer.push(END, t_end, t_end):  # everything up to it is out already
+            return self._finish(t_end)
+        self.release()
+
+    def _on_progress(self) -> None:
+        """Marks and counts -> what the reorder buffer may rely on; in replay, the end."""
+        if not self.buffer.replay:
+            return
+        progress = self.end.progress
+        player = progress.announced(topics.WIFI) or progress.announced(topics.PRESSURE)
+        ended = []
+        for topic, stream in ((topics.WIFI, SCAN), (topics.PRESSURE, PRESSURE),
+                              (topics.PDR_POSE, ODOM)):
+            before = progress.complete_before(topic)
+            if before is None and player and topic != topics.PDR_POSE and not \
+                    progress.announced(topic):
+                before = END_NS  # the player does not play it (a phone without a barometer)
+            if before is not None:
+                self.buffer.complete(stream, before)
+            ended.append(before == END_NS)
+        self.inputs_ended = all(ended)
         self.release()
 
     def _enqueue(self, kind: str, topic: str, msg, decode) -> None:
@@ -162,8 +198,7 @@ class KalmanFusion(Node):
         for kind, event in self.buffer.pop_ready():
             try:
                 if kind == END:
-                    self.ended_at = event
-                    self.diag.publish()
+                    self._finish(event)
                     continue
                 poses = self.filter.add(event)
             except ValueError as exc:  # the filter refuses it (e.g. a singular covariance)
@@ -172,6 +207,15 @@ class KalmanFusion(Node):
             for pose in poses:
                 self.pub.publish(conversions.map_pose_to_msg(pose, self.frame_id, self.frame))
             self.diag.sent(topics.FUSED_POSE, len(poses))
+        if (self.inputs_ended and not len(self.buffer) and not self.buffer.pending_scans
+                and not self.end.finished):
+            self._finish(self.buffer.watermark[0] * 1e-9)
+
+    def _finish(self, t_end: float) -> None:
+        """Every pose is out: say so on /diagnostics and end /fused_pose on /stream_marks."""
+        if self.ended_at is None:
+            self.ended_at = t_end
+        self.end.finish()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -119,7 +119,7 @@ def load_model(node: Node, required: bool = True) -> Model | None:
     if not Path(model_dir).is_dir():
         raise StartupError(f'model directory not found: {model_dir}')
     try:
-        return Model.load(model_dir)
+        return Model.shared(model_dir)  # one read per process, however many nodes
     except BundleError as exc:
         raise StartupError(str(exc)) from None
     except (OSError, ValueError, KeyError, RuntimeError) as exc:

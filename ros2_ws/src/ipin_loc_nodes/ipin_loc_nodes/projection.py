@@ -14,11 +14,12 @@ from ipin_loc_msgs_py import MessageError, qos, topics
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
+from ipin_loc_nodes.stream_end import StreamEnd
 
 
 class Projection(Node):
-    def __init__(self) -> None:
-        super().__init__('projection')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('projection', **node_options)
         model = load_model(self)
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
@@ -30,8 +31,10 @@ class Projection(Node):
         self.pub = self.create_publisher(PoseWithCovarianceStamped,
                                          relative(topics.PROJECTED_POSE), qos.STREAM)
         self.diag.watch_publisher(topics.PROJECTED_POSE, self.pub)
+        self.end = StreamEnd(self, self.diag, (topics.FUSED_POSE,), (topics.PROJECTED_POSE,))
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
-                                 self.on_fused, qos.STREAM)
+                                 self.end.counting(topics.FUSED_POSE, self.on_fused),
+                                 qos.STREAM)
 
     def on_fused(self, msg: PoseWithCovarianceStamped) -> None:
         try:

@@ -20,8 +20,8 @@ from ipin_loc_nodes.node_common import declare, load_model, relative, run_node
 
 
 class WifiLocator(Node):
-    def __init__(self) -> None:
-        super().__init__('wifi_locator')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('wifi_locator', **node_options)
         model = load_model(self)
         stale_after = declare(self, 'stale_after_s', 30.0,
                               'Wall seconds without a scan after which /wifi is reported stale.')

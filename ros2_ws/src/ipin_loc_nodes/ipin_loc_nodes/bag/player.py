@@ -5,6 +5,11 @@ RELIABLE + KEEP_ALL publishers (transient_local where the recording offered it),
 matched subscribers before the first message, a retry when a full reader queue makes publish()
 raise, and a wait for every subscriber's acknowledgement before it returns. The recorded CDR
 bytes are published as they are (no deserialization). /clock is published for use_sim_time.
+/stream_marks (ipin_loc_msgs_py.stream_marks) carries the replay's progress in-band: a mark
+before the first message (the topics played), one after each message of `mark_topics` (the
+messages sent so far and when each of those topics speaks next: a subscriber then knows that
+no scan is still on its way) and a final one, every topic ended, before the acknowledgement
+wait.
 
 Works for any rosbag2-style MCAP: it imports no project node or core code.
 """
@@ -25,8 +30,11 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
 from ipin_loc_msgs_py import topics as topic_names
+from ipin_loc_msgs_py.qos import MARKS
+from ipin_loc_msgs_py.stream_marks import StreamMark
 
 from ipin_loc_nodes.bag.format import McapFormatError, offers_transient_local
 from ipin_loc_nodes.bag.reader import BagSummary, iter_raw_messages, read_summary
@@ -53,10 +61,13 @@ class PlayOptions:
     duration: float | None = None
     topics: tuple[str, ...] = ()
     wait_for_subscribers: tuple[str, ...] = ()
+    subscriber_counts: tuple[tuple[str, int], ...] = ()  # (topic, n): wait for n, not one
     wait_timeout: float = 10.0
     clock_hz: float = 20.0  # /clock ticks per log second; 0 disables /clock
     ack_timeout: float = 30.0
     progress: bool = False
+    mark_topics: tuple[str, ...] = (topic_names.WIFI,)  # a mark after each of their messages
+    namespace: str = ''  # play every topic under this namespace
 
 
 @dataclass
@@ -143,7 +154,9 @@ def _wait_for_subscribers(publishers: dict, options: PlayOptions,
     deadline = time.monotonic() + timeout
     while not stop.is_set():
         if required:
-            waiting = [t for t in required if publishers[t].get_subscription_count() == 0]
+            least = dict(options.subscriber_counts)
+            waiting = [t for t in required
+                       if publishers[t].get_subscription_count() < least.get(t, 1)]
             if not waiting:
                 break
         elif any(p.get_subscription_count() > 0 for p in publishers.values()):
@@ -225,36 +238,78 @@ def play(path: str | Path, options: PlayOptions = PlayOptions(), node=None, cont
     else:
         own_node = False
     publishers = {}
+    ns = '/' + options.namespace.strip('/') if options.namespace.strip('/') else ''
+    marks = None
     try:
         for topic in selected:
             publishers[topic] = node.create_publisher(
-                classes[topic], topic, _qos_for(summary.topics[topic].qos_profiles))
+                classes[topic], ns + topic, _qos_for(summary.topics[topic].qos_profiles))
         clock_pub = None
         if options.clock_hz > 0 and topic_names.CLOCK not in summary.topics:
             clock_pub = node.create_publisher(
-                Clock, topic_names.CLOCK,
+                Clock, ns + topic_names.CLOCK,
                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
             clock_msg = Clock()
+        if topic_names.STREAM_MARKS not in summary.topics:
+            marks = _Marks(node.create_publisher(String, ns + topic_names.STREAM_MARKS, MARKS),
+                           path, summary, options, selected)
         return _play_loop(path, summary, options, publishers, clock_pub,
-                          clock_msg if clock_pub else None, stop, progress_stream, node.context)
+                          clock_msg if clock_pub else None, stop, progress_stream, node.context,
+                          marks)
     finally:
         for pub in publishers.values():
             node.destroy_publisher(pub)
+        if marks is not None:
+            node.destroy_publisher(marks.pub)
         if own_node:
             node.destroy_node()
         if own_context is not None:
             own_context.try_shutdown()
 
 
+class _Marks:
+    """The player's stream marks; the stamps of the mark topics are read ahead once."""
+
+    def __init__(self, pub, path, summary: BagSummary, options: PlayOptions,
+                 selected: list[str]) -> None:
+        self.pub = pub
+        self.topics = [t for t in options.mark_topics if t in selected]
+        start_ns, end_ns = _time_range(summary, options)
+        self._stamps: dict[str, list[int]] = {t: [] for t in self.topics}
+        if self.topics:
+            for topic, log_ns, _ in iter_raw_messages(path, self.topics, start_ns, end_ns):
+                self._stamps[topic].append(log_ns)
+        self._next = dict.fromkeys(self.topics, 0)
+
+    def sent(self, topic: str, per_topic: dict[str, int], first: bool = False) -> None:
+        """After a message of `topic` (first: before any message)."""
+        if topic in self._next or first:
+            if not first:
+                self._next[topic] += 1
+            nxt = {t: (s[self._next[t]] if self._next[t] < len(s) else None)
+                   for t, s in self._stamps.items()}
+            self.pub.publish(String(data=StreamMark(dict(per_topic), nxt).to_json()))
+
+    def publishers(self) -> dict:
+        return {topic_names.STREAM_MARKS: self.pub}
+
+    def ended(self, per_topic: dict[str, int]) -> None:
+        self.pub.publish(String(data=StreamMark.ended(per_topic).to_json()))
+
+
 def _play_loop(path, summary: BagSummary, options: PlayOptions, publishers: dict, clock_pub,
-               clock_msg, stop: threading.Event, progress_stream, context) -> PlayStats:
+               clock_msg, stop: threading.Event, progress_stream, context,
+               marks: _Marks | None = None) -> PlayStats:
     stats = PlayStats(per_topic=dict.fromkeys(publishers, 0))
     start_ns, end_ns = _time_range(summary, options)
     stats.log_duration_s = max(0.0, (min(end_ns - 1, summary.end_ns) - start_ns) * 1e-9)
     progress = _Progress(progress_stream if options.progress else None, stats.log_duration_s)
-    _wait_for_subscribers(publishers, options, stop)
+    _wait_for_subscribers({**publishers, **marks.publishers()} if marks else publishers,
+                          options, stop)
     clock_period_ns = int(1e9 / options.clock_hz) if clock_pub else 0
     next_clock_ns = start_ns
+    if marks is not None:
+        marks.sent('', stats.per_topic, first=True)
     wall0 = time.monotonic()
     last_ns = start_ns
     try:
@@ -279,13 +334,17 @@ def _play_loop(path, summary: BagSummary, options: PlayOptions, publishers: dict
             _publish(publishers[topic], data, stats, stop, context)
             stats.messages += 1
             stats.per_topic[topic] += 1
+            if marks is not None:
+                marks.sent(topic, stats.per_topic)
             last_ns = log_ns
             progress.update(now, (log_ns - start_ns) * 1e-9, stats.messages, now - wall0)
     except (KeyboardInterrupt, _Interrupted):
         stats.interrupted = True
+    if marks is not None and not stats.interrupted:
+        marks.ended(stats.per_topic)
     # Interrupted: a short grace for what is in flight; otherwise wait for every ack.
     ack_timeout = min(options.ack_timeout, 1.0) if stats.interrupted else options.ack_timeout
-    for topic, pub in publishers.items():
+    for topic, pub in {**publishers, **(marks.publishers() if marks else {})}.items():
         try:
             acked = context.ok() and pub.wait_for_all_acked(Duration(seconds=ack_timeout))
         except (KeyboardInterrupt, Exception):  # context torn down under us by Ctrl-C
@@ -320,13 +379,16 @@ def add_arguments(parser) -> None:
                         help='give up waiting for subscribers after S seconds (default 10)')
     parser.add_argument('--clock-hz', type=float, default=20.0,
                         help='/clock messages per log second (default 20; 0: no /clock)')
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help='play every topic under /NS (a graph started with --namespace NS)')
 
 
 def options_from_args(args) -> PlayOptions:
     return PlayOptions(rate=args.rate, max_speed=args.max, start=args.start,
                        duration=args.duration, topics=tuple(args.topics),
                        wait_for_subscribers=tuple(args.wait_for_subscribers),
-                       wait_timeout=args.wait_timeout, clock_hz=args.clock_hz, progress=True)
+                       wait_timeout=args.wait_timeout, clock_hz=args.clock_hz, progress=True,
+                       namespace=args.namespace)
 
 
 def run(args) -> int:

@@ -13,6 +13,7 @@ import sys
 import threading
 from pathlib import Path
 
+from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 
 
@@ -22,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--params', metavar='FILE',
                         help='ROS parameter YAML for the nodes (sections by node name, or /**)')
     parser.add_argument('--namespace', metavar='NS', help='push every node into this namespace')
+    parser.add_argument('--single-process', action='store_true',
+                        help='all five nodes in one process on one executor (like a component '
+                        'container): same topics, output and diagnostics, a third of the memory')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
             return 2
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    graph = ProcessGraph(args.model, args.params, args.namespace)
+    use_profile()
+    graph = ProcessGraph(args.model, args.params, args.namespace,
+                         single_process=args.single_process)
     status = 0
     try:
         graph.start()

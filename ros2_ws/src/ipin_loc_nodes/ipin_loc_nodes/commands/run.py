@@ -9,6 +9,9 @@ the last row (one every 0.5 s from the first landmark to the end of the log) has
 with the reason on any failure: a node that died, a timeout, a missing file, a log whose first
 landmark lies farther than max_start_distance_m (500 m) from every training position of the
 model (a log of another building).
+Several phones (`--log A --log B ...` or a folder of logs): one graph per phone, namespaced
+/phone_00, /phone_01, ... (with --single-process all of them in one process), played at once,
+each written to OUT/<log name>.csv (OUT a folder).
 """
 
 from __future__ import annotations
@@ -24,17 +27,20 @@ from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
 from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
 from ipin_loc_nodes.offline.stages import write_stage_csvs
-from ipin_loc_nodes.runtime.runner import RunError, run_streaming
+from ipin_loc_nodes.runtime.runner import RunError, phones_of, run_streaming
 
 DEFAULT_LAG_S = 3.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--model', required=True, metavar='MODEL_DIR', help='trained model')
-    parser.add_argument('--log', required=True, type=Path, metavar='LOG.txt|FILE.mcap',
-                        help='GetSensorData logfile, or an MCAP written by ipin-loc convert')
-    parser.add_argument('--out', required=True, type=Path, metavar='EST.csv',
-                        help='estimated track (t,x,y,z,floor,lat,lon every 0.5 s)')
+    parser.add_argument('--log', required=True, type=Path, action='append',
+                        metavar='LOG.txt|FILE.mcap|DIR',
+                        help='GetSensorData logfile, or an MCAP written by ipin-loc convert; '
+                        'repeat it (or give a folder of logs) for several phones at once')
+    parser.add_argument('--out', required=True, type=Path, metavar='EST.csv|DIR',
+                        help='estimated track (t,x,y,z,floor,lat,lon every 0.5 s); with '
+                        'several logs a folder: DIR/<log name>.csv each')
     speed = parser.add_mutually_exclusive_group()
     speed.add_argument('--rate', type=float, default=None, metavar='R',
                        help='replay speed, log seconds per wall second (default: --max)')
@@ -55,8 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'ipin-loc graph on this machine holds)')
     parser.add_argument('--lag', type=float, default=DEFAULT_LAG_S, metavar='S',
                         help=f'kalman_fusion lag parameter (default {DEFAULT_LAG_S:g} s)')
+    parser.add_argument('--duration', type=float, metavar='S',
+                        help='stream only the first S seconds of each log (a benchmark)')
     parser.add_argument('--timeout', type=float, metavar='S',
                         help='give up after S wall seconds (default: from the log length)')
+    parser.add_argument('--single-process', action='store_true',
+                        help='all five nodes in one process on one executor (same output)')
     parser.add_argument('--quiet', action='store_true', help="hide the nodes' log lines")
     parser.add_argument('--no-progress', dest='progress', action='store_false',
                         help='no [run] / [play] progress lines on stderr')
@@ -66,33 +76,49 @@ def run(args: argparse.Namespace) -> int:
     if args.rate is not None and args.rate <= 0:
         print('ipin-loc run: --rate must be > 0', file=sys.stderr)
         return 2
-    if not args.log.is_file():
-        print(f'ipin-loc run: log not found: {args.log}', file=sys.stderr)
+    logs = []
+    for path in args.log:
+        found = sorted(path.glob('*.txt')) or sorted(path.glob('*.mcap')) if path.is_dir() \
+            else [path]
+        logs += found
+        if not found or not all(p.is_file() for p in found):
+            print(f'ipin-loc run: log not found: {path}', file=sys.stderr)
+            return 2
+    if len(logs) > 1 and args.record:
+        print('ipin-loc run: --record takes one log', file=sys.stderr)
         return 2
     try:
         model = Model.load(args.model)
     except BundleError as exc:
         print(f'ipin-loc run: {exc}', file=sys.stderr)
         return 2
-    if args.plot and args.log.suffix == '.mcap':
+    if args.plot and any(p.suffix == '.mcap' for p in logs):
         print('ipin-loc run: --plot needs the .txt log (its landmarks)', file=sys.stderr)
         return 2
+    outs = [phone.out for phone in phones_of(logs, args.out)]
     try:
         if args.batch:
-            status = _run_batch(args, model)
+            status = 0
+            for log, out in zip(logs, outs):
+                status = status or _run_batch(argparse.Namespace(**{**vars(args), 'log': log,
+                                                                    'out': out}), model)
         else:
             try:
-                print(run_streaming(args, model).summary())
+                results = run_streaming(argparse.Namespace(**{**vars(args), 'log': logs}),
+                                        model)
             except RunError as exc:
                 print(f'ipin-loc run: {exc}', file=sys.stderr)
                 return 1
+            for result in results:
+                print(result.summary())
             status = 0
     except KeyboardInterrupt:
         print('ipin-loc run: interrupted', file=sys.stderr)
         return 130
-    if status == 0 and args.plot:
-        status = plot.run(argparse.Namespace(log=args.log, est=args.out, model=None,
-                                             out=args.out.with_suffix('.png')))
+    for log, out in zip(logs, outs):
+        if status == 0 and args.plot:
+            status = plot.run(argparse.Namespace(log=log, est=out, model=None,
+                                                 out=out.with_suffix('.png')))
     return status
 
 
@@ -105,6 +131,7 @@ def _run_batch(args: argparse.Namespace, model: Model) -> int:
     except (LogfileError, ValueError) as exc:
         print(f'ipin-loc run: {exc}', file=sys.stderr)
         return 1
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     write_est_csv(args.out, result.estimates)
     if args.stages:
         write_stage_csvs(args.out, result, model.frame)

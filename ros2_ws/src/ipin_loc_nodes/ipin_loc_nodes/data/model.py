@@ -22,6 +22,7 @@ from ipin_loc_nodes.core.windows import WindowConfig
 from ipin_loc_nodes.data.model_bundle import MANIFEST, Bundle, BundleError, load_bundle
 
 DEFAULT_INTEGRATOR_COV_GROWTH = 0.02
+_SHARED: dict[tuple[Path, int], Model] = {}  # Model.shared
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +53,16 @@ class Model:
                            'cov_growth', DEFAULT_INTEGRATOR_COV_GROWTH)))
         except (KeyError, TypeError, ValueError) as exc:
             raise BundleError(f'{bundle.path / MANIFEST}: invalid settings: {exc}') from None
+
+    @classmethod
+    def shared(cls, model_dir: str | Path) -> Model:
+        """Model.load, once per bundle and process: the nodes of a single-process graph (and
+        of several phones) share one bundle, read once."""
+        path = Path(model_dir).resolve()
+        key = (path, (path / MANIFEST).stat().st_mtime_ns if (path / MANIFEST).is_file() else 0)
+        if key not in _SHARED:
+            _SHARED[key] = cls.load(path)
+        return _SHARED[key]
 
     def integrator(self) -> PdrIntegrator:
         return PdrIntegrator(cov_growth=self.integrator_cov_growth)
@@ -93,7 +104,8 @@ class Model:
 
 
 def _arrays(component) -> dict:
-    return {k: v.numpy() for k, v in component.state.items()}
+    """A component's arrays as numpy (from its .npz, or the tensors of an older bundle)."""
+    return {k: v.numpy() if hasattr(v, 'numpy') else v for k, v in component.state.items()}
 
 
 def fusion_config(d: dict) -> FusionConfig:

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
@@ -129,11 +128,12 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     knn_arrays, knn_meta = knn.to_arrays()
     components = {
         'pdr': Component(*pdr.model_state()),
-        'classic_pdr': Component({}, {'kind': 'classic_pdr', 'config': classic.to_dict()}),
+        'classic_pdr': Component({}, {'kind': 'classic_pdr', 'config': classic.to_dict()},
+                                 arrays=True),
         'wifi': Component(*wifi.model_state()),
-        'knn': Component({k: torch.from_numpy(v) for k, v in knn_arrays.items()}, knn_meta),
-        'paths': Component({k: torch.from_numpy(v) for k, v in projector.to_arrays().items()},
-                           {'kind': 'paths', 'config': projector.config_dict()}),
+        'knn': Component(knn_arrays, knn_meta, arrays=True),
+        'paths': Component(projector.to_arrays(),
+                           {'kind': 'paths', 'config': projector.config_dict()}, arrays=True),
     }
     timings['total'] = round(time.perf_counter() - started, 1)
     manifest = {

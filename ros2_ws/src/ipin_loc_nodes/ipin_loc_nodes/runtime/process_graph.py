@@ -1,4 +1,5 @@
-"""Run the five ipin-loc nodes as separate OS processes, without `ros2 launch`.
+"""Run the five ipin-loc nodes as separate OS processes, without `ros2 launch`, or all of them
+(of one or several namespaces) in one process (`single_process`: runtime.container).
 
 Each node's output lines come out prefixed with its name; `stop()` (also on Ctrl-C or SIGTERM
 in the `ipin-loc graph` command) sends SIGINT to every node, waits, then SIGKILLs stragglers.
@@ -83,16 +84,40 @@ class NodeProcess:
         self._thread.join(timeout)
 
 
+def container_command(model_dir: str | Path, params_file: str | Path | None = None,
+                      namespaces: tuple[str, ...] = (),
+                      overrides: Mapping[str, Mapping[str, object]] | None = None) -> list[str]:
+    """argv of one process with the five nodes of each namespace (runtime.container)."""
+    argv = [sys.executable, '-m', 'ipin_loc_nodes.runtime.container', '--model',
+            str(Path(model_dir).resolve())]
+    if params_file:
+        argv += ['--params', str(params_file)]
+    for namespace in namespaces:
+        argv += ['--namespace', namespace]
+    for name, values in (overrides or {}).items():
+        for key, value in values.items():
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            argv += ['--set', f'{name}:{key}={text}']
+    return argv
+
+
+CONTAINER = 'container'  # the process name of a single-process graph
+
+
 class ProcessGraph:
-    """The five nodes of ipin-loc, one process each."""
+    """The five nodes of ipin-loc, one process each, or (single_process) all five of each of
+    `namespaces` in one process named 'container'."""
 
     def __init__(self, model_dir: str | Path, params_file: str | Path | None = None,
                  namespace: str | None = None, env: Mapping[str, str] | None = None,
                  overrides: Mapping[str, Mapping[str, object]] | None = None,
-                 out: TextIO | None = None, nodes: tuple[str, ...] = NODES) -> None:
+                 out: TextIO | None = None, nodes: tuple[str, ...] = NODES,
+                 single_process: bool = False, namespaces: tuple[str, ...] = ()) -> None:
         self.model_dir = model_dir
         self.params_file = params_file
         self.namespace = namespace
+        self.single_process = single_process
+        self.namespaces = namespaces or ((namespace,) if namespace else ())
         self.env = {**(env if env is not None else os.environ), 'PYTHONUNBUFFERED': '1',
                     'RCUTILS_COLORIZED_OUTPUT': '0'}
         self.overrides = overrides or {}
@@ -108,6 +133,12 @@ class ProcessGraph:
         return self.nodes[name]
 
     def start(self) -> ProcessGraph:
+        if self.single_process:
+            argv = container_command(self.model_dir, self.params_file, self.namespaces,
+                                     self.overrides)
+            self.nodes[CONTAINER] = NodeProcess(CONTAINER, argv, self.env, self.out,
+                                                self._lock)
+            return self
         for name in self.node_names:
             self.start_node(name)
         return self

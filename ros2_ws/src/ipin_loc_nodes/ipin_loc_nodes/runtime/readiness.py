@@ -15,17 +15,23 @@ STATUS_PREFIX = 'ipin_loc/'  # DiagnosticStatus.name of a node: ipin_loc/<node n
 
 
 class GraphStatus:
-    """The latest DiagnosticStatus values of each node, fed by a /diagnostics subscription."""
+    """The latest DiagnosticStatus values of each node of the graph in `namespace`, fed by a
+    /diagnostics subscription."""
 
-    def __init__(self) -> None:
+    def __init__(self, namespace: str = '') -> None:
         self._lock = threading.Lock()
         self._by_node: dict[str, dict[str, str]] = {}
+        self._prefix = STATUS_PREFIX + (namespace.strip('/') + '/' if namespace.strip('/')
+                                        else '')
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         with self._lock:
             for status in msg.status:
-                name = status.name.removeprefix(STATUS_PREFIX)
-                self._by_node[name] = diagnostic_values(status)
+                if not status.name.startswith(self._prefix):
+                    continue
+                name = status.name.removeprefix(self._prefix)
+                if '/' not in name:  # not a node of another namespace below ours
+                    self._by_node[name] = diagnostic_values(status)
 
     def values(self, node: str) -> dict[str, str]:
         with self._lock:
@@ -40,6 +46,14 @@ class GraphStatus:
             if not values or int(values.get(f'matched {topic}', 0)) < count:
                 waiting.append(node)
         return waiting
+
+    def activity(self) -> int:
+        """All messages the nodes say they received and published: it grows while the graph
+        works, even when no row comes out (a busy node catching up)."""
+        with self._lock:
+            items = [v for values in self._by_node.values() for k, v in values.items()
+                     if k.startswith(('received ', 'published '))]
+        return sum(int(v) for v in items if v.isdigit())
 
     def error(self) -> str:
         """The first error a node reports, as '<node>: <reason>' ('' if none)."""

@@ -1,11 +1,13 @@
 """`ipin-loc run` streaming: a log through the five-process graph into EST.csv.
 
 The runner process holds one ROS node (`RunListener`): it plays the MCAP (bag.player, lossless),
-listens to /initialpose (for t0), /projected_pose (the rows) and /diagnostics (readiness,
-errors, the end), records pose topics on request, and publishes /end_of_log after the player
-is done. Once the fusion has applied /end_of_log it reports on /diagnostics how many rows it
-sent, so the runner stops as soon as the last one is in (about `lag` seconds after the player);
-a dead node, a stalled graph or the overall timeout end it with RunError.
+listens to /initialpose (for t0), /projected_pose (the rows), /diagnostics (readiness,
+errors) and /stream_marks, records pose topics on request, and publishes /end_of_log after the
+player is done. The graph runs in replay mode (kalman_fusion's `replay`): the end of the log
+travels down the graph in-band, behind the last message (bag.player's final mark, then each
+node's), and projection's final mark says how many rows it sent, so the runner stops as soon
+as that many are in, whatever the order in which marks, rows and /diagnostics arrive; a dead
+node, a stalled graph or the overall timeout end it with RunError.
 """
 
 from __future__ import annotations
@@ -23,11 +25,12 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.serialization import deserialize_message
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 
 from ipin_loc_msgs_py import qos, topics
 from ipin_loc_msgs_py.frame import LocalFrame
 from ipin_loc_msgs_py.stamps import quantize_seconds
+from ipin_loc_msgs_py.stream_marks import StreamMark, StreamProgress
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.bag.converter import convert
@@ -41,14 +44,15 @@ from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.landmarks import first_landmark_pose
 from ipin_loc_nodes.data.model import Model
-from ipin_loc_nodes.node_common import new_executor, spin
+from ipin_loc_nodes.node_common import new_executor, relative, spin
 from ipin_loc_nodes.offline.stages import stage_path
+from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 from ipin_loc_nodes.runtime.readiness import GraphStatus
 
 READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy 2-core machine
-STALL_S = 20.0  # after the player: give up when no row came for lag + this long
+STALL_S = 20.0  # after the player: give up when no node has received anything for this long
 
 
 class RunError(RuntimeError):
@@ -130,37 +134,59 @@ def first_initial_pose(mcap: Path, frame: LocalFrame) -> tuple[float, float, flo
 
 
 class RunListener:
-    """The runner's own ROS node in a private context: the rows, t0, the graph's status,
-    the recorder, and the /end_of_log publisher; its executor spins in a thread."""
+    """The runner's ROS node for one phone (its graph's namespace): the rows, t0, the graph's
+    status, the recorder, the /end_of_log publisher; the player plays on it too. Nodes of
+    several phones share one context and one executor (`Listeners`)."""
 
-    def __init__(self, frame: LocalFrame, stages: bool, record: Path | None) -> None:
+    def __init__(self, frame: LocalFrame, stages: bool, record: Path | None,
+                 namespace: str = '', context=None) -> None:
         self.frame = frame
+        self.namespace = namespace
         self.rows: list[MapPose] = []
+        self.progress = StreamProgress((topics.PROJECTED_POSE,))
         self.fused: list[MapPose] = []
         self.t0: list[float] = []
-        self.status = GraphStatus()
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, args=[])
-        self.node = rclpy.create_node('ipin_loc_run', context=self.context)
-        self.node.create_subscription(PoseWithCovarianceStamped, topics.PROJECTED_POSE,
-                                      lambda m: self.rows.append(self._pose(m)), qos.STREAM)
+        self.status = GraphStatus(namespace)
+        self._own = context is None
+        if self._own:
+            context = rclpy.Context()
+            rclpy.init(context=context, args=[])
+        self.context = context
+        self.node = rclpy.create_node('ipin_loc_run', namespace=namespace, context=context)
+        sub = self.node.create_subscription
+        sub(PoseWithCovarianceStamped, relative(topics.PROJECTED_POSE), self._on_row, qos.STREAM)
+        sub(String, relative(topics.STREAM_MARKS), self._on_mark, qos.MARKS)
         if stages:
-            self.node.create_subscription(PoseWithCovarianceStamped, topics.FUSED_POSE,
-                                          lambda m: self.fused.append(self._pose(m)),
-                                          qos.STREAM)
-        self.node.create_subscription(PoseWithCovarianceStamped, topics.INITIAL_POSE,
-                                      lambda m: self.t0.append(conversions.stamp_of(m)),
-                                      qos.LATCHED)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
-                                      self.status.on_diagnostics, qos.DIAGNOSTICS)
+            sub(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
+                lambda m: self.fused.append(self._pose(m)), qos.STREAM)
+        sub(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
+            lambda m: self.t0.append(conversions.stamp_of(m)), qos.LATCHED)
+        sub(DiagnosticArray, topics.DIAGNOSTICS, self.status.on_diagnostics, qos.DIAGNOSTICS)
         self.recorder = PoseRecorder(self.node, record) if record else None
-        self._end_pub = self.node.create_publisher(Header, topics.END_OF_LOG, qos.LATCHED)
-        self.executor = new_executor('events', self.context)
-        self.executor.add_node(self.node)
-        threading.Thread(target=spin, args=(self.executor,), daemon=True).start()
+        self._end_pub = self.node.create_publisher(Header, relative(topics.END_OF_LOG),
+                                                   qos.LATCHED)
+        self.executor = None
+        if self._own:
+            self.executor = new_executor('events', self.context)
+            self.executor.add_node(self.node)
+            threading.Thread(target=spin, args=(self.executor,), daemon=True).start()
 
     def _pose(self, msg) -> MapPose:
         return conversions.map_pose_from_msg(msg, self.frame)
+
+    def _on_row(self, msg) -> None:
+        self.rows.append(self._pose(msg))
+        self.progress.got(topics.PROJECTED_POSE)
+
+    def _on_mark(self, msg) -> None:
+        try:
+            self.progress.on_mark(StreamMark.from_json(msg.data))
+        except ValueError:
+            pass  # not ours to judge: the nodes count malformed marks
+
+    def rows_expected(self) -> int | None:
+        """How many rows projection sent in all, once it has ended /projected_pose."""
+        return self.progress.sent(topics.PROJECTED_POSE)
 
     def publish_end(self, t_end: float) -> None:
         self._end_pub.publish(conversions.header(t_end, topics.MAP_FRAME))
@@ -168,14 +194,63 @@ class RunListener:
     def close(self) -> None:
         if self.recorder is not None:
             self.recorder.close()
-        self.executor.shutdown(timeout_sec=1.0)
+        if self.executor is not None:
+            self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
+        if self._own:
+            self.context.try_shutdown()
+
+
+class Listeners:
+    """One RunListener per phone, in one context (one DDS participant) and one executor."""
+
+    def __init__(self, frame: LocalFrame, stages: bool, record: Path | None,
+                 namespaces: list[str]) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=[])
+        self.all = [RunListener(frame, stages, record, ns, self.context) for ns in namespaces]
+        self.executor = new_executor('events', self.context)
+        for listener in self.all:
+            self.executor.add_node(listener.node)
+        threading.Thread(target=spin, args=(self.executor,), daemon=True).start()
+
+    def close(self) -> None:
+        for listener in self.all:
+            if listener.recorder is not None:
+                listener.recorder.close()
+        self.executor.shutdown(timeout_sec=1.0)
+        for listener in self.all:
+            listener.node.destroy_node()
         self.context.try_shutdown()
 
 
-def run_streaming(args, model: Model) -> StreamResult:
-    """Run one log through the graph; args as `ipin-loc run` parses them. Without
-    --domain-id the graph gets a domain id no other ipin-loc graph here holds (domain_lease)."""
+@dataclass
+class Phone:
+    """One log of a run: its graph's namespace, its output, and what its run found."""
+
+    log: Path
+    out: Path
+    namespace: str = ''
+    mcap: Path | None = None
+    t_end: float = 0.0
+    listener: RunListener | None = None
+    stats: PlayStats | None = None
+    play_wall_s: float = 0.0
+    wall_s: float = 0.0
+
+
+def phones_of(logs: list[Path], out: Path) -> list[Phone]:
+    """One log: out is its CSV, as always. Several: one graph per phone, namespaces phone_00,
+    phone_01, ..., each written to out/<log name>.csv."""
+    if len(logs) == 1:
+        return [Phone(logs[0], out)]
+    return [Phone(log, out / f'{log.stem}.csv', f'phone_{i:02d}') for i, log in enumerate(logs)]
+
+
+def run_streaming(args, model: Model) -> list[StreamResult]:
+    """Run the logs through the graph (one namespaced graph per phone); args as `ipin-loc run`
+    parses them. Without --domain-id the graphs get a domain id no other ipin-loc graph here
+    holds (domain_lease)."""
     if args.domain_id is not None:
         return _run_streaming(args, model, args.domain_id)
     try:
@@ -187,30 +262,48 @@ def run_streaming(args, model: Model) -> StreamResult:
 
 
 class _Run:
-    """One streaming run's graph and listener, and the checks that end it early."""
+    """One streaming run's graphs and listeners, and the checks that end it early."""
 
-    def __init__(self, args, model: Model, listener: RunListener, graph: ProcessGraph,
+    def __init__(self, args, model: Model, phones: list[Phone], graphs: list[ProcessGraph],
                  stop: threading.Event) -> None:
         self.args = args
         self.model = model
-        self.listener = listener
-        self.graph = graph
+        self.phones = phones
+        self.graphs = graphs
         self.stop = stop
         self.deadline = time.monotonic() + (args.timeout if args.timeout else 1e9)
 
+    def dead(self) -> dict[str, int]:
+        return {(f'{g.namespaces[0]}/' if len(self.graphs) > 1 else '') + name: rc
+                for g in self.graphs for name, rc in g.dead().items()}
+
+    def error(self) -> str:
+        for phone in self.phones:
+            if error := phone.listener.status.error():
+                return (f'{phone.namespace}/' if phone.namespace else '') + error
+        return ''
+
     def check(self, what: str) -> None:
         """RunError when a node died, reports an error, or the run is past its timeout."""
-        dead = self.graph.dead()
+        dead = self.dead()
         if dead:
             self.stop.set()
             names = ', '.join(f'{n} (exit {rc})' for n, rc in dead.items())
-            raise RunError(f'node died {what}: {names}' + _last_lines(self.graph, dead))
-        if error := self.listener.status.error():
+            raise RunError(f'node died {what}: {names}' + self._last_lines())
+        if error := self.error():
             self.stop.set()
             raise RunError(error)
         if time.monotonic() > self.deadline:
             self.stop.set()
             raise RunError(f'timeout ({self.args.timeout:g} s) {what}')
+
+    def _last_lines(self, n: int = 5) -> str:
+        lines = []
+        for graph in self.graphs:
+            for name in graph.dead():
+                graph.nodes[name].join_output(1.0)
+                lines += [f'\n  [{name}] {line}' for line in graph.nodes[name].lines[-n:]]
+        return ''.join(lines)
 
     def wait_until_ready(self) -> None:
         """Until every node's output is matched by the subscribers it must have."""
@@ -222,129 +315,181 @@ class _Run:
             count += bool(self.args.stages) and topic == topics.FUSED_POSE
             need[node] = (topic, count)
         ready_by = time.monotonic() + READY_TIMEOUT_S
-        while waiting := self.listener.status.not_ready(need):
+        while waiting := [f'{p.namespace}/{n}' if p.namespace else n for p in self.phones
+                          for n in p.listener.status.not_ready(need)]:
             self.check('at start-up')
             if time.monotonic() > ready_by:
                 raise RunError(f'graph not ready after {READY_TIMEOUT_S:g} s: {waiting}')
-            time.sleep(0.1)
+            time.sleep(0.05)
 
-    def play(self, mcap: Path, show: bool) -> PlayStats:
+    def play_all(self, show: bool) -> None:
+        """Every phone's log at once (a thread each); RunError if any fails."""
         threading.Thread(target=self._watch, daemon=True).start()
+        errors: list[str] = []
+        threads = [threading.Thread(target=self._play, args=(p, show and i == 0, errors),
+                                    daemon=True) for i, p in enumerate(self.phones)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        self.check('while playing')
+        if errors:
+            raise RunError(errors[0])
+
+    def _play(self, phone: Phone, show: bool, errors: list[str]) -> None:
+        sensors = (topics.IMU, topics.MAGNETIC_FIELD, topics.PRESSURE, topics.WIFI)
+        counts = {t: sum(t in inputs for inputs in topics.NODE_INPUTS.values())
+                  for t in (*sensors, topics.STREAM_MARKS)}
+        counts[topics.STREAM_MARKS] += 1  # this listener reads them too
+        played = read_summary(phone.mcap).topics
         options = PlayOptions(rate=self.args.rate or 1.0, max_speed=self.args.rate is None,
-                              wait_for_subscribers=(topics.IMU, topics.MAGNETIC_FIELD,
-                                                    topics.WIFI), wait_timeout=30.0,
+                              duration=getattr(self.args, 'duration', None),
+                              wait_for_subscribers=(*(t for t in sensors if t in played),
+                                                    topics.STREAM_MARKS),
+                              subscriber_counts=tuple(counts.items()), wait_timeout=30.0,
                               progress=show)
+        play0 = time.monotonic()
         try:
-            stats = play(mcap, options, node=self.listener.node, stop=self.stop,
+            stats = play(phone.mcap, options, node=phone.listener.node, stop=self.stop,
                          progress_stream=sys.stderr)
         except PlayError as exc:
-            raise RunError(f'player: {exc}') from None
-        self.check('while playing')
+            errors.append(f'player: {exc}')
+            return
+        phone.play_wall_s = time.monotonic() - play0
+        phone.stats = stats
         if stats.interrupted:
-            raise RunError('player interrupted')
-        if stats.unacked_topics:
-            raise RunError(f'player: no acknowledgement on {stats.unacked_topics}')
-        return stats
+            errors.append('player interrupted')
+        elif stats.unacked_topics:
+            errors.append(f'player: no acknowledgement on {stats.unacked_topics}')
+        else:
+            phone.listener.publish_end(phone.t_end)
 
     def _watch(self) -> None:
-        """Stop the player as soon as a node dies or reports an error, so the run fails fast."""
+        """Stop the players as soon as a node dies or reports an error, so the run fails fast."""
         while not self.stop.wait(0.2):
-            if self.graph.dead() or self.listener.status.error():
+            if self.dead() or self.error():
                 self.stop.set()
 
-    def wait_for_rows(self, t_end: float) -> int:
-        """After /end_of_log: until every row the fusion says it sent is in; their number."""
-        rows = self.listener.rows
-        stall_s = self.args.lag + STALL_S
+    def wait_for_rows(self, phone: Phone) -> int:
+        """After the player: until projection has ended /projected_pose and every row it
+        sent is in; their number."""
+        listener = phone.listener
+        rows = listener.rows
         last_count, last_change = -1, time.monotonic()
         while True:
-            n_rows = self.listener.status.fusion_rows()
-            if n_rows is not None and len(rows) >= n_rows:
-                break
+            n_rows = listener.rows_expected()
+            if n_rows is not None and listener.progress.ended(topics.PROJECTED_POSE):
+                return n_rows
             self.check(f'with {len(rows)} rows')
-            if len(rows) != last_count:
-                last_count, last_change = len(rows), time.monotonic()
-            elif time.monotonic() - last_change > stall_s:
-                raise RunError(f'graph stalled: {len(rows)} rows, no new one for {stall_s:g} s '
-                               f'(fusion: end of log '
-                               f'{"applied" if n_rows is not None else "not applied"})')
-            time.sleep(0.02)
-        return n_rows
+            activity = (len(rows), listener.status.activity())
+            if activity != last_count:
+                last_count, last_change = activity, time.monotonic()
+            elif time.monotonic() - last_change > STALL_S:
+                fusion = listener.status.values('kalman_fusion')
+                raise RunError(f'graph stalled: {len(rows)} rows, no node received anything for '
+                               f'{STALL_S:g} s (projection ended: {n_rows is not None}; '
+                               f'fusion: inputs ended {fusion.get("inputs ended", "?")}, buffered '
+                               f'{fusion.get("buffered events", "?")}, pending wifi fixes '
+                               f'{fusion.get("pending wifi fixes", "?")})')
+            time.sleep(0.01)
 
-    def check_rows(self, n_rows: int, t_end: float) -> None:
-        rows = self.listener.rows
+    def check_rows(self, phone: Phone, n_rows: int) -> None:
+        rows = phone.listener.rows
         if len(rows) != n_rows:
             raise RunError(f'{len(rows)} rows, the fusion published {n_rows}')
-        grid = expected_rows(self.listener.t0[0], t_end, self.model.fusion.output_period_s)
+        if not phone.listener.t0:
+            raise RunError(f'no {topics.INITIAL_POSE} received: the log needs a first landmark')
+        grid = expected_rows(phone.listener.t0[0], phone.t_end,
+                             self.model.fusion.output_period_s)
         if not grid - 2 <= n_rows <= grid:
             raise RunError(f'{n_rows} rows, but the 0.5 s grid from t0 to the log end has {grid}')
 
 
-def _run_streaming(args, model: Model, domain_id: int) -> StreamResult:
+def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    use_profile()
     show = getattr(args, 'progress', True)
+    logs = args.log if isinstance(args.log, list) else [args.log]
+    phones = phones_of(logs, args.out)
+    single = getattr(args, 'single_process', False)
 
     def say(text: str) -> None:
         if show:
             print(f'[run] {text}', file=sys.stderr, flush=True)
 
     with tempfile.TemporaryDirectory(prefix='ipin-loc-run-') as workdir:
-        mcap, t_end = prepare_input(args.log, model, Path(workdir))
+        for phone in phones:
+            phone.mcap, phone.t_end = prepare_input(phone.log, model, Path(workdir))
+            if getattr(args, 'duration', None):
+                first = read_summary(phone.mcap).start_ns * 1e-9
+                phone.t_end = min(phone.t_end, quantize_seconds(first + args.duration))
         wall0 = time.monotonic()
         node_output: TextIO = open(os.devnull, 'w') if args.quiet else sys.stderr
-        graph = ProcessGraph(args.model, args.params, out=node_output,
-                             overrides={'kalman_fusion': {'lag': float(args.lag)}})
-        listener = RunListener(model.frame, args.stages, args.record)
+        overrides = {'kalman_fusion': {'lag': float(args.lag), 'replay': True}}
+        namespaces = [p.namespace for p in phones]
+        if single:
+            graphs = [ProcessGraph(args.model, args.params, out=node_output, single_process=True,
+                                   namespaces=tuple(ns for ns in namespaces if ns),
+                                   overrides=overrides)]
+        else:
+            graphs = [ProcessGraph(args.model, args.params, namespace=ns or None,
+                                   out=node_output, overrides=overrides) for ns in namespaces]
+        listeners = Listeners(model.frame, args.stages, args.record, namespaces)
+        for phone, listener in zip(phones, listeners.all):
+            phone.listener = listener
         stop = threading.Event()
-        run = _Run(args, model, listener, graph, stop)
+        run = _Run(args, model, phones, graphs, stop)
         try:
-            say(f'starting the five nodes on ROS_DOMAIN_ID {domain_id} (torch and the model '
-                'load in each: a few seconds)')
-            graph.start()
+            what = (f'{len(phones)} graphs of five nodes' if len(phones) > 1
+                    else 'the five nodes') + (' in one process' if single else '')
+            say(f'starting {what} on ROS_DOMAIN_ID {domain_id} (torch and the model load: a '
+                'few seconds)')
+            for graph in graphs:
+                graph.start()
             run.wait_until_ready()
             start_wall = time.monotonic() - wall0
             speed = ('as fast as the graph takes it' if args.rate is None
                      else f'at x{args.rate:g}')
-            say(f'graph ready after {start_wall:.1f} s; playing {args.log.name} {speed}')
+            names = ', '.join(p.log.name for p in phones)
+            say(f'graph ready after {start_wall:.1f} s; playing {names} {speed}')
             play0 = time.monotonic()
-            stats = run.play(mcap, show)
-            play_wall = time.monotonic() - play0
-            listener.publish_end(t_end)
-            if not listener.t0:
-                raise RunError(f'no {topics.INITIAL_POSE} received: the log needs a first '
-                               'landmark')
-            say(f'played {stats.messages} messages in {play_wall:.1f} s; {len(listener.rows)} '
-                'rows so far, waiting for the fusion to apply the end of the log')
-            n_rows = run.wait_for_rows(t_end)
-            wall = time.monotonic() - play0
+            run.play_all(show)
+            say(f'played {sum(p.stats.messages for p in phones)} messages in '
+                f'{time.monotonic() - play0:.1f} s; {sum(len(p.listener.rows) for p in phones)} '
+                'rows so far, waiting for the end of the log to reach the last node')
+            counts = {}
+            for phone in phones:
+                counts[phone.log] = run.wait_for_rows(phone)
+                phone.wall_s = time.monotonic() - play0
             time.sleep(0.2)  # a surplus row would be a bug: give it a moment to show
-            run.check_rows(n_rows, t_end)
+            for phone in phones:
+                run.check_rows(phone, counts[phone.log])
         finally:
             stop.set()
-            listener.close()
-            graph.stop()
+            listeners.close()
+            for graph in graphs:
+                graph.stop()
             if node_output is not sys.stderr:
                 node_output.close()
-    _write_outputs(args, model, listener)
-    return StreamResult(out=args.out, rows=len(listener.rows), log_s=stats.log_duration_s,
-                        wall_s=wall, play_wall_s=play_wall, start_wall_s=start_wall,
-                        domain_id=domain_id,
-                        recorded=listener.recorder.counts if listener.recorder else {})
+    results = []
+    for phone in phones:
+        _write_outputs(args, model, phone)
+        listener = phone.listener
+        results.append(StreamResult(
+            out=phone.out, rows=len(listener.rows), log_s=phone.stats.log_duration_s,
+            wall_s=phone.wall_s, play_wall_s=phone.play_wall_s, start_wall_s=start_wall,
+            domain_id=domain_id,
+            recorded=listener.recorder.counts if listener.recorder else {}))
+    return results
 
 
-def _write_outputs(args, model: Model, listener: RunListener) -> None:
-    write_est_csv(args.out, Estimates.from_poses(sorted(listener.rows, key=lambda r: r.t),
-                                                 model.frame))
+def _write_outputs(args, model: Model, phone: Phone) -> None:
+    phone.out.parent.mkdir(parents=True, exist_ok=True)
+    listener = phone.listener
+    write_est_csv(phone.out, Estimates.from_poses(sorted(listener.rows, key=lambda r: r.t),
+                                                  model.frame))
     if args.stages:
-        write_est_csv(stage_path(args.out, 'kf'),
+        write_est_csv(stage_path(phone.out, 'kf'),
                       Estimates.from_poses(sorted(listener.fused, key=lambda r: r.t),
                                            model.frame))
-
-
-def _last_lines(graph: ProcessGraph, dead: dict[str, int], n: int = 5) -> str:
-    lines = []
-    for name in dead:
-        graph.nodes[name].join_output(1.0)
-        lines += [f'\n  [{name}] {line}' for line in graph.nodes[name].lines[-n:]]
-    return ''.join(lines)
