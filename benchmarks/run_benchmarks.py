@@ -13,6 +13,9 @@
 3. CPU (% of one core) and peak resident memory of each node at --rate 1.
 4. Training time on every log, conversion time and batch `run` time per log.
 5. CPU per message of a bare subscriber under each executor (bench_executor.py).
+6. Graph start-up (process start to every node ready), the single-process graph's memory and
+   speed, and the most phones localised at once in real time (--rate 1, one single-process
+   graph per machine, each phone p99 latency <= 50 ms and zero loss), N doubled until it fails.
 Uses the real IPIN 2023 logs when present, else simulated ones.
 """
 
@@ -72,7 +75,9 @@ class NodeMonitor:
             for p in procs:
                 try:
                     cmd = ' '.join(p.cmdline())
-                    name = next((n for n in NODES if f'ipin_loc_nodes.{n}' in cmd), None)
+                    name = next((n for n in (*NODES, 'container')
+                                 if f'ipin_loc_nodes.{n}' in cmd
+                                 or f'ipin_loc_nodes.runtime.{n}' in cmd), None)
                     if name is None:
                         continue
                     t = p.cpu_times()
@@ -124,7 +129,7 @@ class LatencyProbe:
     """Subscribes /imu, every stage's output and /projected_pose on the graph's domain and
     times their arrivals."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, namespace: str = '', context=None) -> None:
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
@@ -136,18 +141,21 @@ class LatencyProbe:
 
         from ipin_loc_nodes.node_common import new_executor, spin
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, args=[])
-        self.node = rclpy.create_node('latency_probe', context=self.context)
+        self._own = context is None
+        if self._own:
+            context = rclpy.Context()
+            rclpy.init(context=context, args=[])
+        self.context = context
+        self.node = rclpy.create_node('latency_probe', namespace=namespace, context=context)
         self.imu: list[tuple[float, float]] = []
         self.out: list[tuple[float, float]] = []
 
         def stamp(m):
             return stamp_to_seconds(m.header.stamp.sec, m.header.stamp.nanosec)
 
-        self.node.create_subscription(Imu, topics.IMU, lambda m: self.imu.append(
+        self.node.create_subscription(Imu, topics.IMU.lstrip('/'), lambda m: self.imu.append(
             (stamp(m), time.monotonic())), qos.STREAM)
-        self.node.create_subscription(PoseWithCovarianceStamped, topics.PROJECTED_POSE,
+        self.node.create_subscription(PoseWithCovarianceStamped, topics.PROJECTED_POSE.lstrip('/'),
                                       lambda m: self.out.append((stamp(m), time.monotonic())),
                                       qos.STREAM)
         # Arrival of each stage's message, by stamp: where the latency goes.
@@ -157,7 +165,7 @@ class LatencyProbe:
                                 (PoseWithCovarianceStamped, topics.FUSED_POSE)):
             arrivals = self.stages.setdefault(topic, {})
             self.node.create_subscription(
-                msg_type, topic, lambda m, a=arrivals: a.setdefault(round(stamp(m), 6),
+                msg_type, topic.lstrip('/'), lambda m, a=arrivals: a.setdefault(round(stamp(m), 6),
                                                                     time.monotonic()), qos.STREAM)
         self.executor = new_executor('events', self.context)
         self.executor.add_node(self.node)
@@ -167,7 +175,8 @@ class LatencyProbe:
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
-        self.context.try_shutdown()
+        if self._own:
+            self.context.try_shutdown()
 
     def stage_latencies_ms(self, stride_s: float) -> dict[str, np.ndarray]:
         """Per hop (closing sample -> window -> PDR pose -> fused pose -> projected pose), the
@@ -206,11 +215,103 @@ class LatencyProbe:
                          if c is not None])
 
 
+def _startup_s(summary: str) -> float:
+    import re
+
+    found = re.search(r'graph start-up ([0-9.]+) s', summary)
+    return float(found[1]) if found else float('nan')
+
+
+def phones_trial(model: Path, logs: list[Path], n: int, duration: float, tmp: Path) -> dict:
+    """n phones at --rate 1 in one single-process graph: p99 latency over all, zero loss."""
+    import rclpy
+
+    with lease_domain() as lease:
+        os.environ['ROS_DOMAIN_ID'] = str(lease.id)
+        context = rclpy.Context()
+        rclpy.init(context=context, args=[])
+        probes = [LatencyProbe(lease.id, f'phone_{i:02d}', context) for i in range(n)]
+        chosen = [logs[i % len(logs)] for i in range(n)]
+        folder = tmp / f'phones{n}'
+        folder.mkdir(exist_ok=True)
+        for i, log in enumerate(chosen):  # distinct names: one CSV each
+            target = folder / f'p{i:02d}_{log.name}'
+            if not target.exists():
+                target.symlink_to(log)
+        cmd = [sys.executable, '-m', 'ipin_loc_nodes.cli', 'run', '--model', str(model),
+               '--log', str(folder), '--out', str(tmp / f'out{n}'), '--quiet', '--no-progress',
+               '--single-process', '--rate', '1', '--duration', f'{duration:g}',
+               '--domain-id', str(lease.id), '--timeout', f'{duration + 300:g}']
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+        mon = NodeMonitor(proc.pid)
+        out, _ = proc.communicate()
+        mon.stop()
+        from ipin_loc_nodes.data.model import Model
+
+        stride = Model.load(model).window.stride_s
+        lat = np.concatenate([p.latencies_ms(stride) for p in probes] or [np.zeros(0)])
+        for p in probes:
+            p.close()
+        context.try_shutdown()
+    ok = proc.returncode == 0
+    p99 = float(np.percentile(lat, 99)) if len(lat) else float('inf')
+    return {'n': n, 'ok': ok, 'p99': p99, 'rows': len(lat), 'out': out,
+            'rss': mon.rss.get('container', 0) / 2**20, 'cpu': mon.cpu.get('container', 0)}
+
+
+def scale_rows(model, largest, logs, lat_log, stride, summary, tmp, args) -> list:
+    rows = []
+    startups = [_startup_s(summary)]
+    say(f'single-process graph at --max on {largest.name}')
+    with lease_domain() as lease:
+        wall, mon, sp_summary = run_graph(model, largest, tmp / 'sp.csv',
+                                          ['--max', '--single-process'], lease.id)
+    import re
+
+    found = re.search(r'real-time factor ([0-9.]+)', sp_summary)
+    from ipin_loc_nodes.data.estimates import read_est_csv
+
+    same = read_est_csv(tmp / 'sp.csv').x.tolist() == read_est_csv(tmp / 'max.csv').x.tolist()
+    rows.append(('graph start-up', f'{startups[0]:.1f} s (five processes), '
+                 f'{_startup_s(sp_summary):.1f} s (single process)', '<= 2 s',
+                 "process start to every node ready (`ipin-loc run` summary line 'graph "
+                 "start-up'): imports, model loading, DDS discovery"))
+    rows.append(('single-process memory', f'{mon.rss.get("container", 0) / 2**20:.0f} MB '
+                 f'peak RSS for all five nodes; real-time factor {found[1] if found else "?"}x '
+                 f'at --max, rows == five-process rows: {same}', '<= 450 MB',
+                 f'`ipin-loc run --max --single-process` on {largest.name}, psutil RSS of the '
+                 'one node process'))
+    duration = args.phones_duration
+    trials = []
+    n = 1
+    while n <= args.max_phones:
+        say(f'{n} phones at --rate 1 for {duration:g} s of log (single process)')
+        trial = phones_trial(model, sorted(logs)[:max(n, 1)], n, duration, tmp)
+        say(f'  ok {trial["ok"]}, p99 {trial["p99"]:.1f} ms over {trial["rows"]} rows, '
+            f'RSS {trial["rss"]:.0f} MB')
+        trials.append(trial)
+        if not (trial['ok'] and trial['p99'] <= 50.0):
+            break
+        n *= 2
+    good = [t for t in trials if t['ok'] and t['p99'] <= 50.0]
+    best = good[-1]['n'] if good else 0
+    detail = '; '.join(f'{t["n"]}: p99 {t["p99"]:.0f} ms, {"ok" if t["ok"] else "FAILED"}'
+                       for t in trials)
+    rows.append(('phones in real time', f'{best} phones', '>= 20',
+                 f'`ipin-loc run --single-process --rate 1 --duration {duration:g}` with N logs '
+                 f'(N doubled until a phone misses p99 <= 50 ms or loses a row): {detail}'))
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA, help='folder of logs')
     parser.add_argument('--model', type=Path, help='use this bundle instead of training one')
     parser.add_argument('--out', type=Path, default=REPO / 'benchmarks' / 'RESULTS.md')
+    parser.add_argument('--phones-duration', type=float, default=100.0,
+                        help='log seconds streamed per phone in the phones benchmark')
+    parser.add_argument('--max-phones', type=int, default=32)
     parser.add_argument('--latency-log', type=Path,
                         help='log for the --rate 1 runs (default: the shortest one)')
     args = parser.parse_args()
@@ -348,6 +449,8 @@ def main() -> int:
     rows.append(('CPU per message of a bare subscriber, by executor', ', '.join(per_msg), '-',
                  '`benchmarks/bench_executor.py`: 20000 sensor_msgs/Imu, subscriber CPU time / '
                  'messages; the nodes use events'))
+
+    rows += scale_rows(model, largest, logs, lat_log, stride, summary, tmp, args)
 
     table = ['| metric | value | target | how measured |', '| --- | --- | --- | --- |']
     table += [f'| {a} | {b} | {c} | {d} |' for a, b, c, d in rows]

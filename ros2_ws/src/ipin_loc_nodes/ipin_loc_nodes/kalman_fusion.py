@@ -84,6 +84,7 @@ class KalmanFusion(Node):
         self.diag = NodeDiagnostics(self, inputs, stale_after)
         self.diag.extra['buffered events'] = lambda: len(self.buffer)
         self.diag.extra['pending wifi fixes'] = lambda: self.buffer.pending_scans
+        self.diag.extra['inputs known complete to'] = self.buffer.progress_s
         self.diag.extra['went on without'] = lambda: dict(self.buffer.waived)
         self.diag.extra['initialised'] = lambda: self.filter is not None
         self.diag.extra['end of log'] = lambda: '' if self.ended_at is None else self.ended_at

@@ -78,6 +78,7 @@ class PlayStats:
     log_duration_s: float = 0.0
     wall_s: float = 0.0
     publish_retries: int = 0
+    ack_wait_s: float = 0.0  # after the last message, until every subscriber acknowledged
     unacked_topics: list[str] = field(default_factory=list)
     interrupted: bool = False
 
@@ -88,7 +89,8 @@ class PlayStats:
     def summary(self) -> str:
         text = (f'played {self.messages} messages ({len(self.per_topic)} topics, '
                 f'{self.clock_messages} /clock) of {self.log_duration_s:.1f} s log in '
-                f'{self.wall_s:.2f} s wall: real-time factor {self.real_time_factor:.2f}')
+                f'{self.wall_s:.2f} s wall: real-time factor {self.real_time_factor:.2f}; '
+                f'acknowledged {self.ack_wait_s:.2f} s after the last message')
         if self.publish_retries:
             text += f', {self.publish_retries} publish retries (reader queue full)'
         if self.unacked_topics:
@@ -344,6 +346,7 @@ def _play_loop(path, summary: BagSummary, options: PlayOptions, publishers: dict
         marks.ended(stats.per_topic)
     # Interrupted: a short grace for what is in flight; otherwise wait for every ack.
     ack_timeout = min(options.ack_timeout, 1.0) if stats.interrupted else options.ack_timeout
+    ack0 = time.monotonic()
     for topic, pub in {**publishers, **(marks.publishers() if marks else {})}.items():
         try:
             acked = context.ok() and pub.wait_for_all_acked(Duration(seconds=ack_timeout))
@@ -352,6 +355,7 @@ def _play_loop(path, summary: BagSummary, options: PlayOptions, publishers: dict
         if not acked:
             stats.unacked_topics.append(topic)
     stats.wall_s = time.monotonic() - wall0
+    stats.ack_wait_s = time.monotonic() - ack0
     if stats.interrupted:
         stats.log_duration_s = (last_ns - start_ns) * 1e-9
     progress.update(time.monotonic(), (last_ns - start_ns) * 1e-9, stats.messages,

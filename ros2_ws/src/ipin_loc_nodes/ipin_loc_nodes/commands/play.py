@@ -10,6 +10,7 @@ import argparse
 
 from ipin_loc_nodes.bag.player import add_arguments as player_arguments
 from ipin_loc_nodes.bag.player import run as play_run
+from ipin_loc_nodes.runtime.dds_profile import use_profile
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,4 +18,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    use_profile()  # the 100 ms heartbeat: acknowledgements in a fraction of a second
     return play_run(args)

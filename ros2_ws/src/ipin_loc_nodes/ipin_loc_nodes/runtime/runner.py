@@ -390,7 +390,9 @@ class _Run:
                                f'{STALL_S:g} s (projection ended: {n_rows is not None}; '
                                f'fusion: inputs ended {fusion.get("inputs ended", "?")}, buffered '
                                f'{fusion.get("buffered events", "?")}, pending wifi fixes '
-                               f'{fusion.get("pending wifi fixes", "?")})')
+                               f'{fusion.get("pending wifi fixes", "?")}, complete to '
+                               f'{fusion.get("inputs known complete to", "?")}, received '
+                               f'{ {k: v for k, v in fusion.items() if k.startswith("rec")} })')
             time.sleep(0.01)
 
     def check_rows(self, phone: Phone, n_rows: int) -> None:

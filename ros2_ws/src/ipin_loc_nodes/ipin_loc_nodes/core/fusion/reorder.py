@@ -64,6 +64,10 @@ class ReorderBuffer:
     def __len__(self) -> int:
         return len(self._heap)
 
+    def progress_s(self) -> dict[str, float]:
+        """How far each stream is known complete (log seconds; for diagnostics)."""
+        return {k: round(v * 1e-9, 3) for k, v in self._progress.items()}
+
     @property
     def pending_scans(self) -> int:
         return len(self._pending)
