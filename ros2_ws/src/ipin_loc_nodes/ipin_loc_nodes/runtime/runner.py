@@ -52,6 +52,7 @@ from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 from ipin_loc_nodes.runtime.readiness import GraphStatus
 
 READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy 2-core machine
+ACK_TIMEOUT_S = 300.0  # the player's wait for the graph to take its last messages
 STALL_S = 20.0  # after the player: give up when no node has received anything for this long
 
 
@@ -347,7 +348,9 @@ class _Run:
                               wait_for_subscribers=(*(t for t in sensors if t in played),
                                                     topics.STREAM_MARKS),
                               subscriber_counts=tuple(counts.items()), wait_timeout=30.0,
-                              progress=show)
+                              progress=show, namespace=phone.namespace,
+                              # a busy graph drains its queues slowly: lossless, not fast
+                              ack_timeout=ACK_TIMEOUT_S)
         play0 = time.monotonic()
         try:
             stats = play(phone.mcap, options, node=phone.listener.node, stop=self.stop,
