@@ -62,6 +62,10 @@ LIVE_SENSOR = _profile(_BEST_EFFORT, _VOLATILE, LIVE_DEPTH)
 # Live /initialpose: matches VOLATILE and TRANSIENT_LOCAL, RELIABLE and BEST_EFFORT publishers.
 LIVE_INITIAL_POSE = _profile(_BEST_EFFORT, _VOLATILE, 5)
 
+# Stream marks (ipin_loc_msgs_py.stream_marks): latched, so a late joiner gets each publisher's
+# latest; deep enough that the marks of several publishers never displace one another.
+MARKS = _profile(_RELIABLE, _LATCHED, 100)
+
 
 @dataclass(frozen=True)
 class GraphQoS:
@@ -88,3 +92,4 @@ def sensor_publisher(mode: str) -> QoSProfile:
     """What a sensor source (the player, a phone bridge) publishes with in `mode`: lossless in
     replay, the sensor-data QoS of a live driver in live."""
     return STREAM if profiles(mode).mode == REPLAY else LIVE_SENSOR
+

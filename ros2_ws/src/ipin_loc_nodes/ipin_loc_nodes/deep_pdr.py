@@ -34,11 +34,12 @@ from ipin_loc_nodes.node_common import (
     run_node,
     tf_publisher,
 )
+from ipin_loc_nodes.stream_end import StreamEnd
 
 
 class DeepPdr(Node):
-    def __init__(self) -> None:
-        super().__init__('deep_pdr')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('deep_pdr', **node_options)
         model = load_model(self)
         profiles = declare_qos(self)
         stale_after = declare_stale_after(self)
@@ -62,7 +63,10 @@ class DeepPdr(Node):
         self.activity_pub = guarded_publisher(self, Float32, topics.PDR_ACTIVITY, profiles,
                                               self.diag)
         self.tf_pub = tf_publisher(self, self.diag)
-        self.create_subscription(Image, relative(topics.IMU_WINDOWS), self.on_window,
+        self.end = StreamEnd(self, self.diag, (topics.IMU_WINDOWS,),
+                             (topics.PDR_POSE, topics.PDR_ACTIVITY))
+        self.create_subscription(Image, relative(topics.IMU_WINDOWS),
+                                 self.end.counting(topics.IMU_WINDOWS, self.on_window),
                                  profiles.stream)
 
     def on_window(self, msg: Image) -> None:

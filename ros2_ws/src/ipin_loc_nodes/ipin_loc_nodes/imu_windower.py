@@ -26,6 +26,7 @@ from ipin_loc_nodes.node_common import (
     relative,
     run_node,
 )
+from ipin_loc_nodes.stream_end import StreamEnd
 
 POSITIVE = (1e-6, math.inf)
 WINDOW_BOUNDS = {'rate_hz': POSITIVE, 'window_s': POSITIVE, 'stride_s': POSITIVE,
@@ -33,8 +34,8 @@ WINDOW_BOUNDS = {'rate_hz': POSITIVE, 'window_s': POSITIVE, 'stride_s': POSITIVE
 
 
 class ImuWindower(Node):
-    def __init__(self) -> None:
-        super().__init__('imu_windower')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('imu_windower', **node_options)
         model = load_model(self, required=False)
         self.config = declare_config(
             self, WindowConfig, defaults=model.window if model is not None else None,
@@ -56,8 +57,12 @@ class ImuWindower(Node):
         self.diag.extra['skipped gaps'] = lambda: self.windower.skipped_gaps
         self.pub = guarded_publisher(self, Image, topics.IMU_WINDOWS, profiles, self.diag,
                                      watch=True)
-        self.create_subscription(Imu, relative(topics.IMU), self.on_imu, profiles.sensor)
-        self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD), self.on_mag,
+        self.end = StreamEnd(self, self.diag, (topics.IMU, topics.MAGNETIC_FIELD),
+                             (topics.IMU_WINDOWS,))
+        self.create_subscription(Imu, relative(topics.IMU),
+                                 self.end.counting(topics.IMU, self.on_imu), profiles.sensor)
+        self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD),
+                                 self.end.counting(topics.MAGNETIC_FIELD, self.on_mag),
                                  profiles.sensor)
 
     def on_imu(self, msg: Imu) -> None:

@@ -31,11 +31,12 @@ from ipin_loc_nodes.node_common import (
     relative,
     run_node,
 )
+from ipin_loc_nodes.stream_end import StreamEnd
 
 
 class Projection(Node):
-    def __init__(self) -> None:
-        super().__init__('projection')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('projection', **node_options)
         model = load_model(self)
         profiles = declare_qos(self)
         stale_after = declare_stale_after(self)
@@ -57,8 +58,10 @@ class Projection(Node):
         self.fix_pub = guarded_publisher(self, NavSatFix, topics.PROJECTED_FIX, profiles,
                                          self.diag)
         self.path_pub = guarded_publisher(self, Path, topics.PROJECTED_PATH, profiles, self.diag)
+        self.end = StreamEnd(self, self.diag, (topics.FUSED_POSE,), (topics.PROJECTED_POSE,))
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
-                                 self.on_fused, profiles.stream)
+                                 self.end.counting(topics.FUSED_POSE, self.on_fused),
+                                 profiles.stream)
         self.create_timer(path_period_s, self.publish_path,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 

@@ -31,8 +31,8 @@ from ipin_loc_nodes.node_common import (
 
 
 class WifiLocator(Node):
-    def __init__(self) -> None:
-        super().__init__('wifi_locator')
+    def __init__(self, **node_options) -> None:  # options: see runtime.container
+        super().__init__('wifi_locator', **node_options)
         model = load_model(self)
         profiles = declare_qos(self)
         stale_after = declare_stale_after(self, 30.0, '/wifi')

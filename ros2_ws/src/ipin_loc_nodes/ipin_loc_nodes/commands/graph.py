@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ipin_loc_msgs_py import qos
 
+from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 
 
@@ -28,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="'live' (default: BEST_EFFORT sensor subscriptions that real drivers "
                         "match, VOLATILE /initialpose for RViz, KEEP_LAST outputs) or 'replay' "
                         '(RELIABLE + KEEP_ALL, lossless: for `ipin-loc play` at full speed)')
+    parser.add_argument('--single-process', action='store_true',
+                        help='all five nodes in one process on one executor (like a component '
+                        'container): same topics, output and diagnostics, a third of the memory')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
             return 2
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    graph = ProcessGraph(args.model, args.params, args.namespace, qos_mode=args.qos)
+    use_profile()
+    graph = ProcessGraph(args.model, args.params, args.namespace, qos_mode=args.qos,
+                         single_process=args.single_process)
     status = 0
     try:
         graph.start()

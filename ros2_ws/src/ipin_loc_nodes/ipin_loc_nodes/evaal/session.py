@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import SimpleNamespace
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -47,7 +48,7 @@ from ipin_loc_nodes.evaal.client import EvaalClient, EvaalError, Finished
 from ipin_loc_nodes.evaal.protocol import Position, line_timestamp, next_slack
 from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
-from ipin_loc_nodes.runtime.runner import RunError, RunListener, _Run
+from ipin_loc_nodes.runtime.runner import Phone, RunError, RunListener, _Run
 
 STALL_S = 5.0  # wall seconds to wait for a row the data says must come
 FUSION_LAG_S = 30.0  # online the graph is fed in-band: the fusion's lag only for failures
@@ -196,13 +197,15 @@ class EvaalSession:
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         node_output = open(os.devnull, 'w') if self.args.quiet else sys.stderr
         lag = OFFLINE_LAG_S if self.args.offline else FUSION_LAG_S
+        # the source is this process, on this host: lossless replay QoS, as `ipin-loc run`
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'lag': lag}})
+                             overrides={'kalman_fusion': {'lag': lag}}, qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()
         run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False,
                                    lag=lag)
-        self.run_checks = _Run(run_args, self.model, listener, graph, stop)
+        self.phone = Phone(Path(self.args.trial), Path(self.args.out or '-'), listener=listener)
+        self.run_checks = _Run(run_args, self.model, [self.phone], [graph], stop)
         try:
             self.say(f'starting the graph on ROS_DOMAIN_ID {self.domain_id}')
             graph.start()
@@ -322,7 +325,7 @@ class EvaalSession:
         source.publish_lines(lines, final=True)
         t_end = source.max_stamp
         listener.publish_end(t_end)
-        n_rows = self.run_checks.wait_for_rows(t_end)
+        n_rows = self.run_checks.wait_for_rows(self.phone)
         rows = sorted(listener.rows[:n_rows], key=lambda r: r.t)
         self.result.estimates = [(r.t, r) for r in rows]
         answer = self.client.post_estimates([(r.t, self._position(r)) for r in rows])
