@@ -196,8 +196,9 @@ class EvaalSession:
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         node_output = open(os.devnull, 'w') if self.args.quiet else sys.stderr
         lag = OFFLINE_LAG_S if self.args.offline else FUSION_LAG_S
+        # the source is this process, on this host: lossless replay QoS, as `ipin-loc run`
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'lag': lag}})
+                             overrides={'kalman_fusion': {'lag': lag}}, qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()
         run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False,
