@@ -163,6 +163,11 @@ class RunListener:
         sub(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
             lambda m: self.t0.append(conversions.stamp_of(m)), qos.LATCHED)
         sub(DiagnosticArray, topics.DIAGNOSTICS, self.status.on_diagnostics, qos.DIAGNOSTICS)
+        # The player's own node, never spun: play() makes and destroys its publishers there,
+        # not under the executor spinning self.node ("Couldn't find sub-entities entry for
+        # removed Waitable" ended the listener's thread, and with it the rows).
+        self.player_node = rclpy.create_node('ipin_loc_player', namespace=namespace,
+                                             context=context)
         self.recorder = PoseRecorder(self.node, record) if record else None
         self._end_pub = self.node.create_publisher(Header, relative(topics.END_OF_LOG),
                                                    qos.LATCHED)
@@ -197,6 +202,7 @@ class RunListener:
             self.recorder.close()
         if self.executor is not None:
             self.executor.shutdown(timeout_sec=1.0)
+        self.player_node.destroy_node()
         self.node.destroy_node()
         if self._own:
             self.context.try_shutdown()
@@ -221,6 +227,7 @@ class Listeners:
                 listener.recorder.close()
         self.executor.shutdown(timeout_sec=1.0)
         for listener in self.all:
+            listener.player_node.destroy_node()
             listener.node.destroy_node()
         self.context.try_shutdown()
 
@@ -353,7 +360,7 @@ class _Run:
                               ack_timeout=ACK_TIMEOUT_S)
         play0 = time.monotonic()
         try:
-            stats = play(phone.mcap, options, node=phone.listener.node, stop=self.stop,
+            stats = play(phone.mcap, options, node=phone.listener.player_node, stop=self.stop,
                          progress_stream=sys.stderr)
         except PlayError as exc:
             errors.append(f'player: {exc}')
