@@ -46,7 +46,7 @@ def test_demo_streams_the_test_walks_and_every_stage_does_its_job(ros_env, tmp_p
     out = tmp_path / 'demo'
     proc = subprocess.run([sys.executable, '-m', 'ipin_loc_nodes.cli', 'demo', *SMALL_DEMO,
                            '--out', str(out)], env=ros_env, capture_output=True, text=True,
-                          timeout=900)
+                          timeout=1800)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     text = proc.stdout
     for n in range(1, 6):

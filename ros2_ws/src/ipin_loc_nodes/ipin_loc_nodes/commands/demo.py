@@ -54,8 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sim = parser.add_argument_group('simulated data (without --data)')
     sim.add_argument('--train-walks', type=int, default=16, metavar='K',
                      help='simulated training walks (default 16)')
-    sim.add_argument('--test-walks', type=int, default=4, metavar='M',
-                     help='simulated test walks, each streamed through the graph (default 4)')
+    sim.add_argument('--test-walks', type=int, default=3, metavar='M',
+                     help='simulated test walks, each streamed through the graph (default 3)')
     sim.add_argument('--walk-duration', type=float, default=200.0, metavar='S',
                      help='approximate length of each simulated walk in seconds, including '
                      'the 40-80 s calibration phase (default 200)')
