@@ -1,5 +1,8 @@
 """deep_pdr: /imu/windows -> /pdr/pose (odom) and /pdr/activity (walking probability).
 
+It runs the model's default PDR (parameter `pdr`: the network, or the Weinberg baseline when
+that was the better one on the validation split), with its per-stream heading tracker.
+
 One network inference per window (core.pdr.predictor.PdrPredictor), integrated into a
 cumulative odom pose whose covariance grows with distance walked (core.pdr.integrator).
 /pdr/activity is a std_msgs/Float32: the walking probability of the latest window, in [0, 1];
@@ -17,10 +20,16 @@ from ipin_loc_msgs_py import MessageError, qos, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig
-from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
-from ipin_loc_nodes.node_common import declare, declare_config, load_model, relative, run_node
+from ipin_loc_nodes.node_common import (
+    StartupError,
+    declare,
+    declare_config,
+    load_model,
+    relative,
+    run_node,
+)
 
 
 class DeepPdr(Node):
@@ -30,10 +39,18 @@ class DeepPdr(Node):
         stale_after = declare(self, 'stale_after_s', 5.0,
                               'Wall seconds of silence after which an input is reported stale.')
         self.frame_id = declare(self, 'frame_id', topics.ODOM_FRAME, 'Frame of /pdr/pose.')
-        predictor = model.deep_pdr()
-        heading = declare_config(self, HeadingConfig, predictor.heading_config(),
+        kind = declare(self, 'pdr', model.default_pdr,
+                       "Which PDR turns the windows into steps: 'deep' (the network) or "
+                       "'weinberg' (step detection + Weinberg length); default the model's, "
+                       'the better one on the validation split. kalman_fusion must be told the '
+                       'same (its heading map).')
+        try:
+            self.pdr = model.pdr_stepper(kind)  # this stream's PDR and heading tracker
+        except ValueError as exc:
+            raise StartupError(f'parameter pdr: {exc}') from None
+        heading = declare_config(self, HeadingConfig, self.pdr.tracker.config,
                                  prefix='heading_')
-        self.pdr = StreamingDeepPdr(predictor, heading)  # this stream's heading tracker
+        self.pdr.tracker = self.pdr.tracker.with_config(heading)
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)
         self.last_t = float('-inf')

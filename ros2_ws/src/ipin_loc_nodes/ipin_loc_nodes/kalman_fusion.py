@@ -58,7 +58,12 @@ class KalmanFusion(Node):
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /fused_pose.')
         self.frame = model.frame
         self.make_paths = model.path_projector  # the path constraint's paths
-        self.heading_map = model.heading_map('deep')  # the deep PDR's heading error by place
+        pdr = declare(self, 'pdr', model.default_pdr,
+                      "Which PDR feeds /pdr/pose ('deep' or 'weinberg', as deep_pdr's `pdr`): "
+                      "picks the heading map; default the model's.")
+        if pdr not in ('deep', 'weinberg'):
+            raise StartupError(f"parameter pdr: must be 'deep' or 'weinberg', got {pdr!r}")
+        self.heading_map = model.heading_map(pdr)  # that PDR's heading error by place
         self.filter = None
         self.t0 = None
         self.ended_at = None

@@ -8,6 +8,7 @@ instead of each asking the raw bundle for its own piece. Every failure names the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from ipin_loc_msgs_py.frame import LocalFrame
@@ -16,7 +17,7 @@ from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
 from ipin_loc_nodes.core.fusion.heading_map import HeadingMap
 from ipin_loc_nodes.core.pdr.integrator import PdrIntegrator
-from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig
+from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
 from ipin_loc_nodes.core.projection import PathProjector
 from ipin_loc_nodes.core.wifi.knn import KnnLocator
 from ipin_loc_nodes.core.windows import WindowConfig
@@ -69,8 +70,34 @@ class Model:
         single_thread_inference()
         return self._build('pdr', lambda comp: PdrPredictor(load_pdr(comp.state, comp.meta)))
 
-    def heading_map(self, pdr: str = 'deep') -> HeadingMap | None:
-        """The heading map of the 'deep' or the 'weinberg' PDR (None: the bundle has none)."""
+    @property
+    def default_pdr(self) -> str:
+        """The PDR the graph and the batch path run unless told otherwise: 'deep' or
+        'weinberg' (the better one on the validation split, chosen at training)."""
+        return str(self.bundle.manifest.get('default_pdr', 'deep'))
+
+    def pdr_stepper(self, kind: str | None = None):
+        """A fresh per-stream PDR, `step(window: ImuWindow) -> PdrStep` (its heading tracker
+        follows the stream's windows): kind 'deep' or 'weinberg', default `default_pdr`."""
+        kind = kind or self.default_pdr
+        if kind == 'deep':
+            # Deferred on purpose: torch loads where a network runs.
+            from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
+
+            return StreamingDeepPdr(self._shared_deep_pdr)
+        if kind == 'weinberg':
+            return WeinbergPdr(self.weinberg_config())
+        raise ValueError(f"unknown PDR kind {kind!r} (choose from 'deep', 'weinberg')")
+
+    @cached_property
+    def _shared_deep_pdr(self):
+        """One predictor (stateless) for every stream of this model."""
+        return self.deep_pdr()
+
+    def heading_map(self, pdr: str | None = None) -> HeadingMap | None:
+        """The heading map of the 'deep' or the 'weinberg' PDR (default `default_pdr`; None:
+        the bundle has none)."""
+        pdr = pdr or self.default_pdr
         name = {'deep': 'pdr', 'weinberg': 'classic_pdr'}[pdr]
         if name not in self.bundle.manifest.get('components', {}):
             return None

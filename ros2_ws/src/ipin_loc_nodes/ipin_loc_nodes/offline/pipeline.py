@@ -9,7 +9,7 @@ EST.csv.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from ipin_loc_msgs_py.frame import LocalFrame
 
@@ -19,7 +19,6 @@ from ipin_loc_nodes.core.fusion.filter import PoseFilter, fuse_events
 from ipin_loc_nodes.core.fusion.heading_map import HeadingMap
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig
 from ipin_loc_nodes.core.pdr.integrator import PdrIntegrator
-from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr
 from ipin_loc_nodes.core.projection import PathProjector
 from ipin_loc_nodes.core.types import MapPose, OdomPose, PdrStep, WifiFix
 from ipin_loc_nodes.core.windows import ImuWindow, WindowConfig, windows_from_streams
@@ -48,9 +47,11 @@ class Localizer:
     heading_map: HeadingMap | None = None  # the PDR's heading error by position (read-only)
 
     @classmethod
-    def from_model(cls, model: Model, pdr: str = 'deep', wifi: str | None = 'vae',
+    def from_model(cls, model: Model, pdr: str | None = None, wifi: str | None = 'vae',
                    projection: bool = True, heading: HeadingConfig | None = None) -> Localizer:
-        """heading: the PDR's phone heading settings instead of the model's (ablation)."""
+        """pdr: 'deep' | 'weinberg', default the model's (`Model.default_pdr`); heading: the
+        PDR's phone heading settings instead of the model's (ablation)."""
+        pdr = pdr or model.default_pdr
         return cls(
             frame=model.frame,
             window=model.window,
@@ -66,18 +67,15 @@ class Localizer:
 
 def _pdr_factory(model: Model, kind: str, heading: HeadingConfig | None = None
                  ) -> Callable[[], Callable[[ImuWindow], PdrStep]]:
-    if kind == 'deep':
-        # Deferred on purpose: torch loads only where the deep PDR runs.
-        from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
+    if kind not in PDR_KINDS:
+        raise ValueError(f'unknown PDR kind {kind!r} (choose from {PDR_KINDS})')
 
-        predictor = model.deep_pdr()  # stateless: one instance serves every log
-        return lambda: StreamingDeepPdr(predictor, heading).step  # the log's own tracker
-    if kind == 'weinberg':
-        config = model.weinberg_config()
+    def make() -> Callable[[ImuWindow], PdrStep]:
+        pdr = model.pdr_stepper(kind)  # what the deep_pdr node runs; the log's own tracker
         if heading is not None:
-            config = replace(config, heading=heading)
-        return lambda: WeinbergPdr(config).step
-    raise ValueError(f'unknown PDR kind {kind!r} (choose from {PDR_KINDS})')
+            pdr.tracker = pdr.tracker.with_config(heading)
+        return pdr.step
+    return make
 
 
 def _wifi_factory(model: Model, kind: str) -> Callable[[], Callable]:

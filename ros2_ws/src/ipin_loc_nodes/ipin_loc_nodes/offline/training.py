@@ -48,6 +48,7 @@ class TrainConfig:
     heading_source: str = 'gyro'  # both PDRs' phone heading: 'ahrs' | 'gyro' (core.pdr.heading)
     heading_blend_tau_s: float = 2.0  # gyro heading blended toward the AHRS yaw (0: pure gyro)
     heading_map_weight: float = 1.0  # the filter's position-dependent heading correction (0: off)
+    default_pdr: str = 'deep'  # what the graph and run --batch use: 'deep' | 'weinberg'
 
 
 # Below these a model is trained anyway, with a warning (the validation split has 26 logs,
@@ -136,6 +137,8 @@ def load_logs(paths: list[Path], progress: Callable[[str], None] = print) -> lis
 def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig = TrainConfig(),
                  progress: Callable[[str], None] = print) -> Path:
     """Fit every component on `logs`, write the bundle, return its path."""
+    if config.default_pdr not in ('deep', 'weinberg'):
+        raise ValueError(f"default_pdr must be 'deep' or 'weinberg', got {config.default_pdr!r}")
     started = time.perf_counter()
     timings: dict[str, float] = {}
     frame = frame_for_logs(logs)
@@ -194,6 +197,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
         'fusion': _jsonable(dataclasses.asdict(fusion)),
         'pdr_integrator': {'cov_growth': config.integrator_cov_growth},
         'train_config': dataclasses.asdict(config),
+        'default_pdr': config.default_pdr,
         'training_logs': [{'name': Path(log.path).name, 'sha256': file_sha256(log.path),
                            'landmarks': int(len(log.posi))} for log in logs],
         'validation_metrics': {

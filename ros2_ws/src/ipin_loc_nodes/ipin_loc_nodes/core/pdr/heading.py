@@ -85,6 +85,10 @@ class HeadingTracker:
         self._heading = 0.0
         self.restarts = 0
 
+    def with_config(self, config: HeadingConfig) -> HeadingTracker:
+        """A fresh tracker over the same stride samples with other settings."""
+        return HeadingTracker(config, self.window, self.lo, self.hi)
+
     def update(self, t_end: float, data: np.ndarray) -> float:
         ahrs = window_heading(data[:, self.lo:self.hi])
         if self.config.source == 'ahrs':

@@ -73,6 +73,8 @@ class WeinbergPdr:
         return window_heading(data[:, self._lo:self._hi])
 
     def step(self, window: ImuWindow) -> PdrStep:
+        if not np.all(np.isfinite(window.data)):  # rejected before the tracker sees it
+            raise ValueError('window data has non-finite values (no AHRS orientation?)')
         n, units = self.step_units(window.data)
         self.n_steps += n
         length = self.config.k_weinberg * units
