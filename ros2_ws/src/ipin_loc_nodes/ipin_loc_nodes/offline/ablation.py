@@ -83,7 +83,24 @@ def _windows(log: SensorLog, window: WindowConfig) -> list:
     return _WINDOWS[key]
 
 
-def _evaluate(loc: Localizer, val_logs: list[SensorLog]):
+def localizer(model: Model, pdr: str, wifi: str, paths: bool = True, bias: bool = True,
+              heading_map: bool = True, heading: HeadingConfig | None = None) -> Localizer:
+    """One configuration of the ablation: paths=False turns the path constraint off,
+    bias=False the heading-bias state, heading_map=False the heading map; `heading` replaces
+    the model's phone heading."""
+    loc_ = Localizer.from_model(model, pdr, wifi, heading=heading)
+    if not heading_map:
+        loc_.fusion = dataclasses.replace(loc_.fusion, heading_map_weight=0.0)
+    if not paths:
+        loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
+    if not bias:
+        loc_.fusion = dataclasses.replace(loc_.fusion, heading_bias_sigma_deg=0.0)
+    return loc_
+
+
+def evaluate_logs(loc: Localizer, val_logs: list[SensorLog]):
+    """(pooled stats per stage, per-log stage errors, batch results) of `loc` on the logs,
+    each run with its first landmark only."""
     per_log, results = [], []
     for log in val_logs:
         res = run_batch(loc, log.without_landmarks(), _windows(log, loc.window))
@@ -108,19 +125,12 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
 
     def loc(pdr: str, wifi: str, paths: bool = True, bias: bool = True, heading_map: bool = True,
             heading: HeadingConfig | None = None) -> Localizer:
-        loc_ = Localizer.from_model(model, pdr, wifi, heading=heading)
-        if not heading_map:
-            loc_.fusion = dataclasses.replace(loc_.fusion, heading_map_weight=0.0)
-        if not paths:
-            loc_.fusion = dataclasses.replace(loc_.fusion, path_sigma_m=0.0)
-        if not bias:
-            loc_.fusion = dataclasses.replace(loc_.fusion, heading_bias_sigma_deg=0.0)
-        return loc_
+        return localizer(model, pdr, wifi, paths, bias, heading_map, heading)
 
     progress('[ablate] classic pipeline (Weinberg PDR + kNN fingerprinting)')
-    classic, _, _ = _evaluate(loc('weinberg', 'knn', paths=False, bias=False), val_logs)
-    classic_paths, _, _ = _evaluate(loc('weinberg', 'knn', bias=False), val_logs)
-    classic_full, _, _ = _evaluate(loc('weinberg', 'knn'), val_logs)
+    classic, _, _ = evaluate_logs(loc('weinberg', 'knn', paths=False, bias=False), val_logs)
+    classic_paths, _, _ = evaluate_logs(loc('weinberg', 'knn', bias=False), val_logs)
+    classic_full, _, _ = evaluate_logs(loc('weinberg', 'knn'), val_logs)
     rows += [AblationRow('classic', 'Weinberg PDR alone', classic['pdr']),
              AblationRow('classic', 'kNN WiFi alone', classic['wifi']),
              AblationRow('classic', 'KF (Weinberg + kNN)', classic['kf']),
@@ -131,9 +141,9 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
                  classic_full['projected'])]
 
     progress(f'[ablate] deep pipeline ({BASE.name} + WiFi VAE)')
-    deep, _, _ = _evaluate(loc('deep', 'vae', paths=False, bias=False), val_logs)
-    deep_paths, _, _ = _evaluate(loc('deep', 'vae', bias=False), val_logs)
-    full, per_log, results = _evaluate(loc('deep', 'vae'), val_logs)
+    deep, _, _ = evaluate_logs(loc('deep', 'vae', paths=False, bias=False), val_logs)
+    deep_paths, _, _ = evaluate_logs(loc('deep', 'vae', bias=False), val_logs)
+    full, per_log, results = evaluate_logs(loc('deep', 'vae'), val_logs)
     rows += [AblationRow('deep', f'deep PDR alone ({BASE.name})', deep['pdr']),
              AblationRow('deep', 'WiFi VAE alone', deep['wifi']),
              AblationRow('deep', 'KF (deep PDR + VAE)', deep['kf']),
@@ -143,16 +153,16 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
              AblationRow('deep', '+ heading-bias state (EKF): KF alone', full['kf']),
              AblationRow('deep', '+ heading-bias state (EKF) + projection: full system',
                  full['projected'])]
-    mixed, _, _ = _evaluate(loc('deep', 'knn'), val_logs)
+    mixed, _, _ = evaluate_logs(loc('deep', 'knn'), val_logs)
     rows.append(AblationRow('mixed', 'full system with kNN instead of the VAE',
                             mixed['projected']))
-    mixed, _, _ = _evaluate(loc('weinberg', 'vae'), val_logs)
+    mixed, _, _ = evaluate_logs(loc('weinberg', 'vae'), val_logs)
     rows.append(AblationRow('mixed', 'full system with Weinberg instead of the deep PDR',
                     mixed['projected']))
     # What the heading work bought (issue 9): the heading map, then the gyro heading.
-    no_map, _, _ = _evaluate(loc('deep', 'vae', heading_map=False), val_logs)
-    ahrs, _, _ = _evaluate(loc('deep', 'vae', heading_map=False, heading=AHRS), val_logs)
-    w_ahrs, _, _ = _evaluate(loc('weinberg', 'vae', heading_map=False, heading=AHRS), val_logs)
+    no_map, _, _ = evaluate_logs(loc('deep', 'vae', heading_map=False), val_logs)
+    ahrs, _, _ = evaluate_logs(loc('deep', 'vae', heading_map=False, heading=AHRS), val_logs)
+    w_ahrs, _, _ = evaluate_logs(loc('weinberg', 'vae', heading_map=False, heading=AHRS), val_logs)
     rows += [AblationRow('variant', 'deep PDR alone with the AHRS heading', ahrs['pdr']),
              AblationRow('variant', 'Weinberg PDR alone with the AHRS heading', w_ahrs['pdr']),
              AblationRow('variant', 'full system without the heading map', no_map['projected']),
@@ -169,7 +179,7 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     for v in VARIANTS:
         vdir = _variant_bundle(base, out / f'model_{v.arch}_{v.input}_{v.labels}',
                                train_logs, v, config, progress)
-        stats, _, _ = _evaluate(Localizer.from_model(Model.load(vdir), 'deep', 'vae'),
+        stats, _, _ = evaluate_logs(Localizer.from_model(Model.load(vdir), 'deep', 'vae'),
                                 val_logs)
         rows += [AblationRow('variant', f'deep PDR alone ({v.name})', stats['pdr']),
                  AblationRow('variant', f'full system with {v.name}', stats['projected'])]

@@ -35,6 +35,7 @@ from ipin_loc_nodes.core.fusion.events import (
     sort_events,
 )
 from ipin_loc_nodes.core.fusion.floor import BarometricFloorTracker
+from ipin_loc_nodes.core.projection import let_go_weight
 from ipin_loc_nodes.core.types import MapPose
 
 STATE_X = 0  # east (m), map frame
@@ -111,14 +112,15 @@ class PoseFilter:
         self._t_state = self.t0  # time the filter state refers to
         self._odom_ref: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, xy, cov)
         self._odom_at_state: np.ndarray | None = None  # odom xy interpolated at _t_state
+        self._odom_yaw = math.nan  # heading of the odom move being applied (rad, odom frame)
         self._pending: list[tuple[float, int, Event]] = []  # after _t_state, awaiting odom
         self._next_k = 0
         self._last_t = -math.inf
         self._consecutive_gated = 0
         self.counters = dict.fromkeys(
             ('odom', 'odom_before_start', 'wifi', 'wifi_applied', 'wifi_gated', 'wifi_forced',
-             'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs', 'late_same_stamp',
-             'path_updates'), 0)
+             'wifi_other_floor', 'wifi_invalid', 'wifi_before_start', 'pressure', 'outputs',
+             'late_same_stamp', 'path_updates', 'path_released'), 0)
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -184,6 +186,7 @@ class PoseFilter:
             ref = (self.t0, ref[1] + f * (xy - ref[1]), ref[2] + f * (cov - ref[2]))
         if self._odom_at_state is None:
             self._odom_at_state = ref[1]
+        self._odom_yaw = float(event.yaw)
         out = self._advance(ref, (t, xy, cov))
         self._odom_ref = (t, xy, cov)
         return out
@@ -295,6 +298,9 @@ class PoseFilter:
     def _update_wifi(self, fix: WifiEvent) -> None:
         cfg = self.config
         self.floor_tracker.add_wifi_floor(fix.t, fix.floor, fix.floor_prob)
+        if cfg.wifi_same_floor_only and fix.floor != self.floor_tracker.floor:
+            self.counters['wifi_other_floor'] += 1  # its x, y are on another floor's map
+            return
         z = np.array([[fix.x], [fix.y]])
         R = _clip_psd(cfg.wifi_cov_scale * fix.cov, cfg.wifi_min_sigma_m**2)  # noqa: N806
         y = z - self.kf.H @ self.kf.x
@@ -314,13 +320,20 @@ class PoseFilter:
 
     def _constrain_to_paths(self, t: float) -> None:
         """Pull the state toward the nearest training paths of its floor (a measurement of
-        the projected position); nothing where the projector leaves the state unchanged."""
-        before = self.paths.unprojected
-        px, py = self.paths.project(t, float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
-                                    self.floor_tracker.floor)
-        if self.paths.unprojected != before:
+        the snapped position, variance path_sigma_m^2 / let_go_weight of the distance to the
+        paths); nothing where the state is too far from every path (a route not walked in
+        training) or the projector has no position."""
+        cfg = self.config
+        snapped = self.paths.snap(float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
+                                  self.floor_tracker.floor)
+        if snapped is None:
             return
-        self.kf.update(np.array([[px], [py]]), R=np.eye(DIM_Z) * self.config.path_sigma_m**2)
+        px, py, distance = snapped
+        w = let_go_weight(distance, cfg.path_hold_m, cfg.path_release_m or None)
+        if w <= 0.0:
+            self.counters['path_released'] += 1
+            return
+        self.kf.update(np.array([[px], [py]]), R=np.eye(DIM_Z) * cfg.path_sigma_m**2 / w)
         self.counters['path_updates'] += 1
 
     def _output(self, t: float) -> MapPose:
@@ -328,8 +341,18 @@ class PoseFilter:
             self._constrain_to_paths(t)
         self._next_k += 1
         self.counters['outputs'] += 1
-        return MapPose(t=t, x=float(self.kf.x[STATE_X, 0]), y=float(self.kf.x[STATE_Y, 0]),
-                       floor=self.floor_tracker.floor, cov=self.kf.P[:DIM_X, :DIM_X].copy())
+        x, y = float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0])
+        # The heading: the PDR's, turned by the estimated bias (whose variance is the heading's
+        # as far as the filter knows; without the bias state the filter knows none: NaN).
+        bias, bias_var = 0.0, math.nan
+        if self.dim_x > DIM_X:
+            bias, bias_var = float(self.kf.x[STATE_BIAS, 0]), float(self.kf.P[-1, -1])
+        yaw = math.remainder(self._odom_yaw + bias, math.tau)
+        c, s_ = math.cos(bias), math.sin(bias)
+        ox, oy = self._odom_at_state  # map -> odom: x_map = T + R(bias) x_odom
+        return MapPose(t=t, x=x, y=y, floor=self.floor_tracker.floor,
+                       cov=self.kf.P[:DIM_X, :DIM_X].copy(), yaw=yaw, yaw_var=bias_var,
+                       map_to_odom=(x - (c * ox - s_ * oy), y - (s_ * ox + c * oy), bias))
 
 
 def fuse_events(pose_filter: PoseFilter, events: Iterable[Event]) -> list[MapPose]:
