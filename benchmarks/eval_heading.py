@@ -38,9 +38,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--model-dir', type=Path, default=REPO / 'out' / 'eval_heading',
                         help='bundles go to DIR/seed<N> (an existing one is reused)')
     parser.add_argument('--json', type=Path, help='write the results here')
+    parser.add_argument('--refit', action='store_true',
+                        help='refit every part but the deep PDR network of an existing bundle '
+                        'with the current code (into DIR/seed<N>_refit) and evaluate that')
     args = parser.parse_args(argv)
 
     from ipin_loc_nodes.core.pdr.heading import HeadingConfig
+    from ipin_loc_nodes.core.pdr.predictor import load_pdr
     from ipin_loc_nodes.data.model import Model
     from ipin_loc_nodes.offline.ablation import evaluate_logs
     from ipin_loc_nodes.offline.pipeline import Localizer
@@ -65,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
             train_bundle(train, out, TrainConfig(seed=seed),
                          progress=lambda m: print(m, flush=True) if 'WARNING' in m else None)
             print(f'[seed {seed}] trained in {time.perf_counter() - started:.0f} s', flush=True)
+        if args.refit:
+            comp = Model.load(out).bundle.component('pdr')
+            train = train or load_logs(train_paths, quiet)
+            out = args.model_dir / f'seed{seed}_refit'
+            train_bundle(train, out, TrainConfig(seed=seed), progress=quiet,
+                         deep_pdr=load_pdr(comp.state, comp.meta))
         model = Model.load(out)
         for name, pdr, source, heading_map in ROWS:
             heading = HeadingConfig('ahrs') if source == 'ahrs' else None

@@ -137,8 +137,10 @@ def load_logs(paths: list[Path], progress: Callable[[str], None] = print) -> lis
 
 
 def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig = TrainConfig(),
-                 progress: Callable[[str], None] = print) -> Path:
-    """Fit every component on `logs`, write the bundle, return its path."""
+                 progress: Callable[[str], None] = print, deep_pdr=None) -> Path:
+    """Fit every component on `logs`, write the bundle, return its path. `deep_pdr`: a
+    `core.pdr.predictor.PdrModel` already trained on these logs with this config, kept
+    instead of training the network again (everything else is fitted)."""
     if config.default_pdr not in ('deep', 'weinberg'):
         raise ValueError(f"default_pdr must be 'deep' or 'weinberg', got {config.default_pdr!r}")
     started = time.perf_counter()
@@ -161,7 +163,8 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
                              labels=config.pdr_labels, epochs=config.pdr_epochs,
                              seed=config.seed, window=window, heading=heading,
                              n_members=config.pdr_members)
-    pdr = timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg, progress=progress))
+    pdr = deep_pdr or timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg,
+                                                        progress=progress))
     progress(f'[train] classic PDR (Weinberg step length, {heading.source} heading)')
     classic = timed('classic_pdr', lambda: fit_weinberg(
         logs, frame, WeinbergPdrConfig(window=window, heading=heading), progress=progress))
