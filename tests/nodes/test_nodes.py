@@ -20,7 +20,6 @@ from ipin_loc_msgs_py import AccessPoint, WifiScan, qos, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.fusion.filter import PoseFilter, fuse_events
-from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
 from ipin_loc_nodes.core.types import MapPose, OdomPose, WifiFix
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import parse_logfile
@@ -126,7 +125,7 @@ def test_deep_pdr_node_integrates_windows_like_the_core(ros_env, harness, sim_di
     model = Model.load(tiny_bundle)
     log = parse_logfile(sim_dir / 'sim_test_01.txt')
     windows = windows_from_streams(imu_stream(log), mag_stream(log), model.window)[60:100]
-    pdr, integrator = StreamingDeepPdr(model.deep_pdr()), model.integrator()
+    pdr, integrator = model.pdr_stepper(), model.integrator()  # the model's default PDR
     expected = [integrator.step(w.t_end, pdr.step(w)) for w in windows]
 
     poses = harness.collect(PoseWithCovarianceStamped, topics.PDR_POSE)
@@ -226,7 +225,7 @@ def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tin
             core_events.append(conversions.wifi_fix_from_msg(msg, model.frame))
     paths = model.path_projector()  # the node's path constraint
     expected = fuse_events(PoseFilter(cfg, t0, 0.0, 0.0, 0, paths=paths,
-                                      heading_map=model.heading_map('deep')), core_events)
+                                      heading_map=model.heading_map()), core_events)
 
     fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
     pubs = {topic: harness.publisher(msg_type, topic) for topic, msg_type in (

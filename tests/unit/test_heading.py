@@ -245,3 +245,22 @@ def test_the_bundle_records_the_warnings(tiny_bundle):
 
     manifest = json.loads((tiny_bundle / 'manifest.json').read_text())
     assert any('training logs (want >= 6)' in w for w in manifest['training_warnings'])
+
+
+def test_the_model_names_its_default_pdr_and_builds_either(tiny_bundle):
+    from ipin_loc_nodes.data.model import Model
+    from ipin_loc_nodes.offline.pipeline import Localizer
+    from ipin_loc_nodes.offline.training import TrainConfig
+
+    model = Model.load(tiny_bundle)
+    assert model.default_pdr == TrainConfig().default_pdr
+    assert isinstance(model.pdr_stepper('deep'), StreamingDeepPdr)
+    assert isinstance(model.pdr_stepper('weinberg'), WeinbergPdr)
+    assert model.pdr_stepper('deep').tracker.config == HeadingConfig()  # trained: gyro, 2 s
+    assert model.heading_map('deep') is not None and model.heading_map('weinberg') is not None
+    assert Localizer.from_model(model).name.startswith(f'{model.default_pdr} PDR')
+    with pytest.raises(ValueError, match='unknown PDR kind'):
+        model.pdr_stepper('compass')
+    with pytest.raises(ValueError, match='default_pdr'):
+        from ipin_loc_nodes.offline.training import train_bundle
+        train_bundle([], tiny_bundle.parent / 'x', TrainConfig(default_pdr='compass'))
