@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--model-dir', type=Path, default=REPO / 'out' / 'eval_heading',
                         help='bundles go to DIR/seed<N> (an existing one is reused)')
     parser.add_argument('--json', type=Path, help='write the results here')
+    parser.add_argument('--rows', type=int, nargs='+', default=list(range(len(ROWS))),
+                        help='which of the rows to evaluate (indices into ROWS; default all)')
     parser.add_argument('--refit', action='store_true',
                         help='refit every part but the deep PDR network of an existing bundle '
                         'with the current code (into DIR/seed<N>_refit) and evaluate that')
@@ -76,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             train_bundle(train, out, TrainConfig(seed=seed), progress=quiet,
                          deep_pdr=load_pdr(comp.state, comp.meta))
         model = Model.load(out)
-        for name, pdr, source, heading_map in ROWS:
+        for name, pdr, source, heading_map in (ROWS[i] for i in args.rows):
             heading = HeadingConfig('ahrs') if source == 'ahrs' else None
             loc = Localizer.from_model(model, pdr, 'vae', heading=heading)
             if not heading_map:
