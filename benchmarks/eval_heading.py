@@ -23,10 +23,10 @@ DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
 
 # (row name, PDR kind, heading source ('model': the trained default), heading map on)
 ROWS = (
-    ('deep, gyro heading + heading map (default)', 'deep', 'model', True),
+    ('deep, gyro heading + heading map', 'deep', 'model', True),
     ('deep, gyro heading, no heading map', 'deep', 'model', False),
     ('deep, AHRS heading, no heading map (before)', 'deep', 'ahrs', False),
-    ('Weinberg, gyro heading + heading map', 'weinberg', 'model', True),
+    ('Weinberg, gyro heading + heading map (the default)', 'weinberg', 'model', True),
     ('Weinberg, AHRS heading, no heading map (before)', 'weinberg', 'ahrs', False),
 )
 

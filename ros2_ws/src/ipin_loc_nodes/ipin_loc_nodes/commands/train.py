@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--heading', choices=('gyro', 'ahrs'), default='gyro',
                         help="both PDRs' phone heading: the gyroscope yaw blended toward the "
                         'AHRS yaw (default), or the AHRS yaw alone')
+    parser.add_argument('--default-pdr', choices=('weinberg', 'deep'), default='weinberg',
+                        help='the PDR the graph and run --batch use (default weinberg, the '
+                        'better one inside the full system on the validation split; the deep '
+                        "PDR stays in the bundle: deep_pdr's parameter pdr:=deep)")
     parser.add_argument('--exclude', nargs='*', default=[], metavar='PATTERN',
                         help='leave out logs whose file name contains PATTERN '
                         '(e.g. repetition03 for the validation split)')
@@ -52,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     config = TrainConfig(pdr_arch='bilstm' if args.pdr == 'lstm' else 'cnn',
                          pdr_input=args.input, pdr_labels=args.labels, pdr_epochs=args.epochs,
                          labelled_fraction=args.labelled_fraction, seed=args.seed,
-                         pdr_members=args.pdr_members, heading_source=args.heading)
+                         pdr_members=args.pdr_members, heading_source=args.heading,
+                         default_pdr=args.default_pdr)
     train_bundle(logs, args.out, config)
     return 0

@@ -50,7 +50,10 @@ class TrainConfig:
     heading_source: str = 'gyro'  # both PDRs' phone heading: 'ahrs' | 'gyro' (core.pdr.heading)
     heading_blend_tau_s: float = 2.0  # gyro heading blended toward the AHRS yaw (0: pure gyro)
     heading_map_weight: float = 1.0  # the filter's position-dependent heading correction (0: off)
-    default_pdr: str = 'deep'  # what the graph and run --batch use: 'deep' | 'weinberg'
+    # What the graph and run --batch use: 'deep' | 'weinberg'. Weinberg: inside the full system
+    # it beat the deep PDR on the mean over seeds 0-2 of the validation split (p75 1.63 vs
+    # 1.81 m, benchmarks/eval_heading.py; README), so it is the default, the network selectable.
+    default_pdr: str = 'weinberg'
 
 
 # Below these a model is trained anyway, with a warning (the validation split has 26 logs,
