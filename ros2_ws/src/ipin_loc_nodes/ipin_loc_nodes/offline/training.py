@@ -50,6 +50,10 @@ class TrainConfig:
     heading_source: str = 'gyro'  # both PDRs' phone heading: 'ahrs' | 'gyro' (core.pdr.heading)
     heading_blend_tau_s: float = 2.0  # gyro heading blended toward the AHRS yaw (0: pure gyro)
     heading_map_weight: float = 1.0  # the filter's position-dependent heading correction (0: off)
+    # What the graph and run --batch use: 'deep' | 'weinberg'. Weinberg: inside the full system
+    # it beat the deep PDR on the mean over seeds 0-2 of the validation split (p75 1.63 vs
+    # 1.81 m, benchmarks/eval_heading.py; README), so it is the default, the network selectable.
+    default_pdr: str = 'weinberg'
 
 
 # Below these a model is trained anyway, with a warning (the validation split has 26 logs,
@@ -136,8 +140,12 @@ def load_logs(paths: list[Path], progress: Callable[[str], None] = print) -> lis
 
 
 def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig = TrainConfig(),
-                 progress: Callable[[str], None] = print) -> Path:
-    """Fit every component on `logs`, write the bundle, return its path."""
+                 progress: Callable[[str], None] = print, deep_pdr=None) -> Path:
+    """Fit every component on `logs`, write the bundle, return its path. `deep_pdr`: a
+    `core.pdr.predictor.PdrModel` already trained on these logs with this config, kept
+    instead of training the network again (everything else is fitted)."""
+    if config.default_pdr not in ('deep', 'weinberg'):
+        raise ValueError(f"default_pdr must be 'deep' or 'weinberg', got {config.default_pdr!r}")
     started = time.perf_counter()
     timings: dict[str, float] = {}
     frame = frame_for_logs(logs)
@@ -158,7 +166,8 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
                              labels=config.pdr_labels, epochs=config.pdr_epochs,
                              seed=config.seed, window=window, heading=heading,
                              n_members=config.pdr_members)
-    pdr = timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg, progress=progress))
+    pdr = deep_pdr or timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg,
+                                                        progress=progress))
     progress(f'[train] classic PDR (Weinberg step length, {heading.source} heading)')
     classic = timed('classic_pdr', lambda: fit_weinberg(
         logs, frame, WeinbergPdrConfig(window=window, heading=heading), progress=progress))
@@ -198,6 +207,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
         'fusion': _jsonable(dataclasses.asdict(fusion)),
         'pdr_integrator': {'cov_growth': config.integrator_cov_growth},
         'train_config': dataclasses.asdict(config),
+        'default_pdr': config.default_pdr,
         'training_logs': [{'name': Path(log.path).name, 'sha256': file_sha256(log.path),
                            'landmarks': int(len(log.posi))} for log in logs],
         'validation_metrics': {
