@@ -83,7 +83,7 @@ def test_ablation_rows_are_what_run_and_eval_give(sim_dir, tmp_path, capsys):
     printed = capsys.readouterr().out
     rows = json.loads((out / 'ablation.json').read_text())
     table = (out / 'ablation.md').read_text()
-    assert len(rows) == 21
+    assert len(rows) == 26
     assert {r['group'] for r in rows} == {'classic', 'deep', 'mixed', 'variant'}
     log = sim_dir / 'sim_test_01.txt'
     n_scored = len(parse_logfile(log).posi) - 1
@@ -92,7 +92,11 @@ def test_ablation_rows_are_what_run_and_eval_give(sim_dir, tmp_path, capsys):
         assert 0.0 <= r['median'] <= r['p75'] <= r['p90'] and np.isfinite(r['mean']), r
         assert f"| {r['group']} | {r['name']} | {r['n']} | {r['mean']:.2f} |" in table, r
     assert table.split('\n\nValidation:')[0].strip() in printed
-    full = next(r for r in rows if r['name'].endswith(': full system'))
+    # the row of the trained model's default configuration (its default PDR + the VAE)
+    from ipin_loc_nodes.data.model import Model
+    default = {'deep': ': full system', 'weinberg': 'full system with Weinberg instead of the '
+               'deep PDR'}[Model.load(out / 'model_base').default_pdr]
+    full = next(r for r in rows if r['name'].endswith(default))
     est = tmp_path / 'EST.csv'
     assert main(['run', '--batch', '--model', str(out / 'model_base'), '--log', str(log),
                  '--out', str(est)]) == 0
