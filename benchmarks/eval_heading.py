@@ -23,10 +23,10 @@ DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
 
 # (row name, PDR kind, heading source ('model': the trained default), heading map on)
 ROWS = (
-    ('deep, gyro heading + heading map (default)', 'deep', 'model', True),
+    ('deep, gyro heading + heading map', 'deep', 'model', True),
     ('deep, gyro heading, no heading map', 'deep', 'model', False),
     ('deep, AHRS heading, no heading map (before)', 'deep', 'ahrs', False),
-    ('Weinberg, gyro heading + heading map', 'weinberg', 'model', True),
+    ('Weinberg, gyro heading + heading map (the default)', 'weinberg', 'model', True),
     ('Weinberg, AHRS heading, no heading map (before)', 'weinberg', 'ahrs', False),
 )
 
@@ -38,9 +38,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--model-dir', type=Path, default=REPO / 'out' / 'eval_heading',
                         help='bundles go to DIR/seed<N> (an existing one is reused)')
     parser.add_argument('--json', type=Path, help='write the results here')
+    parser.add_argument('--rows', type=int, nargs='+', default=list(range(len(ROWS))),
+                        help='which of the rows to evaluate (indices into ROWS; default all)')
+    parser.add_argument('--refit', action='store_true',
+                        help='refit every part but the deep PDR network of an existing bundle '
+                        'with the current code (into DIR/seed<N>_refit) and evaluate that')
     args = parser.parse_args(argv)
 
     from ipin_loc_nodes.core.pdr.heading import HeadingConfig
+    from ipin_loc_nodes.core.pdr.predictor import load_pdr
     from ipin_loc_nodes.data.model import Model
     from ipin_loc_nodes.offline.ablation import evaluate_logs
     from ipin_loc_nodes.offline.pipeline import Localizer
@@ -65,8 +71,14 @@ def main(argv: list[str] | None = None) -> int:
             train_bundle(train, out, TrainConfig(seed=seed),
                          progress=lambda m: print(m, flush=True) if 'WARNING' in m else None)
             print(f'[seed {seed}] trained in {time.perf_counter() - started:.0f} s', flush=True)
+        if args.refit:
+            comp = Model.load(out).bundle.component('pdr')
+            train = train or load_logs(train_paths, quiet)
+            out = args.model_dir / f'seed{seed}_refit'
+            train_bundle(train, out, TrainConfig(seed=seed), progress=quiet,
+                         deep_pdr=load_pdr(comp.state, comp.meta))
         model = Model.load(out)
-        for name, pdr, source, heading_map in ROWS:
+        for name, pdr, source, heading_map in (ROWS[i] for i in args.rows):
             heading = HeadingConfig('ahrs') if source == 'ahrs' else None
             loc = Localizer.from_model(model, pdr, 'vae', heading=heading)
             if not heading_map:
