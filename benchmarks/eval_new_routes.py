@@ -46,8 +46,10 @@ def trial_of(path: Path) -> str | None:
     return m.group(1) if m else None
 
 
-def cached_bundle(cache: Path, trial: str, train_paths: list[Path], config, progress) -> Path:
-    """The bundle trained without `trial` (trained now unless the cache has a matching one)."""
+def cached_bundle(cache: Path, trial: str, train_paths: list[Path], config,
+                  progress) -> tuple[Path, bool]:
+    """(the bundle trained without `trial`, whether it was trained now: it is unless the cache
+    has one of the same training logs and TrainConfig)."""
     from ipin_loc_nodes.offline.training import load_logs, train_bundle
 
     out = cache / f'seed{config.seed}' / f'without_trial{trial}'
@@ -60,10 +62,10 @@ def cached_bundle(cache: Path, trial: str, train_paths: list[Path], config, prog
                 'train_config': m.get('train_config')}
         if have == wanted:
             progress(f'[new-routes] trial {trial}: cached model {out}')
-            return out
+            return out, False
     progress(f'[new-routes] trial {trial}: training on {len(train_paths)} logs -> {out}')
     train_bundle(load_logs(train_paths, progress), out, config, progress=lambda _m: None)
-    return out
+    return out, True
 
 
 def evaluate_trial(model_dir: Path, log) -> dict:
@@ -150,13 +152,15 @@ def main(argv: list[str] | None = None) -> int:
     train_paths, val_paths = split_validation(find_logs([logs_dir]), VAL_PATTERN)
     config = TrainConfig(seed=args.seed)
     per_trial: dict[str, dict] = {}
+    trained = 0
     for trial in [t for t in TRIALS if t in args.trials]:
         val = [p for p in val_paths if trial_of(p) == trial]
         if len(val) != 1:
             print(f'eval_new_routes: trial {trial}: {len(val)} validation logs', file=sys.stderr)
             return 2
         train = [p for p in train_paths if trial_of(p) != trial]
-        model_dir = cached_bundle(args.cache, trial, train, config, print)
+        model_dir, new = cached_bundle(args.cache, trial, train, config, print)
+        trained += new
         per_trial[trial] = evaluate_trial(model_dir, load_logs(val, print)[0])
         r = per_trial[trial]
         print(f'[new-routes] trial {trial}: p75 deep PDR {p75(r["deep"]["pdr"]):.2f} final '
@@ -172,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
                f'landmark. Deep: the default system; classic: Weinberg + kNN + KF + projection. '
                f'Seed {args.seed}, trials {" ".join(per_trial)}. Command: `nice -n 10 '
                f'.venv/bin/python benchmarks/eval_new_routes.py --seed {args.seed}` '
-               f'({minutes:.1f} min, trainings {"cached or " if True else ""}included) on '
+               f'({minutes:.1f} min, {trained} of the {len(per_trial)} trainings included, the '
+               f'others from its cache) on '
                f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n{table}\n')
     print(section)
     if args.json:

@@ -331,6 +331,28 @@ def test_path_constraint_lets_go_where_the_paths_are_implausibly_far():
         FusionConfig(path_hold_m=5.0, path_release_m=3.0)
 
 
+def test_wifi_fixes_lose_weight_where_the_state_is_off_the_training_coverage():
+    """8 m beside the only training corridor (beyond path_release_m: no path pull), a fix on the
+    corridor gains (8 - path_hold_m)^2 = 36 m^2 of variance: with P = 1 and R = 9 + 36 the
+    update moves y by 8 / 46 instead of 8 / 10."""
+    corridor = {0: np.column_stack([np.arange(-10.0, 80.0, 0.5), np.zeros(180)])}
+    base = dict(path_sigma_m=2.0, path_hold_m=2.0, path_release_m=5.0, process_noise_per_m=0.0,
+                process_noise_per_s=0.0, use_odom_covariance=False, initial_sigma_m=1.0,
+                heading_bias_sigma_deg=0.0)
+    events = [WifiEvent(0.25, 0.0, 0.0, WIFI_COV, 0), OdomEvent(0.5, 0.0, 0.0, np.zeros((2, 2)))]
+
+    def y_after_fix(**cfg) -> float:
+        paths = PathProjector(corridor, n_neighbours=1, max_distance_m=None)
+        fusion = PoseFilter(FusionConfig(**{**base, **cfg}), 0.0, 0.0, 8.0, 0, paths=paths)
+        poses = fuse_events(fusion, events)
+        assert fusion.counters['wifi_applied'] == 1
+        return poses[-1].y
+
+    assert y_after_fix() == pytest.approx(8.0 * 45.0 / 46.0)
+    assert y_after_fix(wifi_coverage_scale=2.0) == pytest.approx(8.0 * 153.0 / 154.0)
+    assert y_after_fix(wifi_coverage_scale=0.0) == pytest.approx(8.0 * 9.0 / 10.0)
+
+
 def test_a_start_far_from_every_training_position_is_refused():
     """A log of another building than the model: the filter refuses to start, naming the
     distance and the setting; 0 turns the check off; without paths there is nothing to check."""

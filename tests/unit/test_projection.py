@@ -68,6 +68,8 @@ def test_projection_lets_go_of_estimates_far_from_every_path():
     assert (projector.projected, projector.unprojected) == (2, 1)
     assert projector.snap(10.0, -5.0, 0) == (10.0, 0.0, 5.0)  # the snap itself has no let-go
     assert projector.snap(10.0, -5.0, 3) is None  # a floor without positions
+    assert projector.distance_on_floor(60.0, 0.0, 0) == pytest.approx(10.0)  # past the end
+    assert projector.distance_on_floor(10.0, 0.0, 3) == float('inf')
     with pytest.raises(ValueError, match='release_distance_m > hold_distance_m'):
         PathProjector({0: line(0.0, 5.0, 0.0, 1.0)}, hold_distance_m=4.0, release_distance_m=2.0)
 

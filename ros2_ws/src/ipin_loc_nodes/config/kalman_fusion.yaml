@@ -33,6 +33,11 @@ kalman_fusion:
                                   # pose need not wait for the next sample; 0: no delay
     # path_sigma_m: 3.0           # path constraint: the projection of the state onto the
                                   # training paths updates the filter with this std (m); 0: off
+    # path_hold_m: 2.0            # path constraint let-go: full weight up to this distance
+                                  # from the nearest training position (m), falling to none at
+    # path_release_m: 5.0         # this distance (a route not walked in training); 0: no let-go
+    # wifi_same_floor_only: true  # a fix on another floor than the filter's moves only the
+                                  # floor vote, not the position (counted)
     # max_start_distance_m: 500.0 # an /initialpose farther than this from every training
                                   # position is refused (ERROR on /diagnostics): a log of
                                   # another building than the model; 0: no check

@@ -9,3 +9,7 @@ wifi_locator:
     use_sim_time: false
     executor: events      # 'events': rclpy's C++ EventsExecutor (less CPU per message,
                           # README 'Benchmarks'); 'single': the SingleThreadedExecutor
+    # Novelty of a scan (its VAE latent's distance to the training scans over the held-out
+    # logs' 90 % quantile, a ratio r fitted at training; bundles without it: not scored):
+    # novelty_power: 1.0          # a fix with r > 1 gets its standard deviations x r^power
+    # novelty_reject_ratio: 3.0   # beyond this ratio the fix is rejected (no fix, counted)

@@ -107,6 +107,12 @@ class PathProjector:
         return min((float(tree.query([x, y], k=1)[0]) for tree in self._trees.values()),
                    default=math.inf)
 
+    def distance_on_floor(self, x: float, y: float, floor: int) -> float:
+        """Distance (m) from (x, y) to the nearest training position of `floor` (inf: the
+        floor has none)."""
+        tree = self._trees.get(int(floor))
+        return math.inf if tree is None else float(tree.query([x, y], k=1)[0])
+
     # --- persistence: plain arrays (a model bundle stores them) --------------------------
     def config_dict(self) -> dict:
         return {'n_neighbours': self.n_neighbours, 'max_spread_m': self.max_spread_m,

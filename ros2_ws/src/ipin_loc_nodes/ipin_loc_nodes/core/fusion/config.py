@@ -57,6 +57,11 @@ class FusionConfig:
     path_release_m: float = setting(
         5.0, 'Distance (m) from the nearest training position from which on the path '
         'constraint no longer applies (see path_hold_m); 0: no let-go.')
+    wifi_coverage_scale: float = setting(
+        1.0, 'A WiFi locator only answers with places on the training paths: where the state '
+        'is d m from them (beyond path_hold_m, a route not walked in training), each fix gains '
+        '(scale * (d - path_hold_m))^2 of variance per axis (m^2); 0: off. Only applies when '
+        'the filter is given paths and path_sigma_m > 0.')
     pressure_delay_s: float = setting(
         0.5, 'The barometer is applied this late (s): a sample stamped t counts from '
         't + delay on. Longer than the longest gap between barometer samples, it lets the '
@@ -78,7 +83,8 @@ class FusionConfig:
         for name in ('initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s',
                      'wifi_cov_scale', 'wifi_min_sigma_m', 'path_sigma_m',
                      'heading_bias_sigma_deg', 'heading_bias_walk_deg', 'pressure_delay_s',
-                     'max_start_distance_m', 'path_hold_m', 'path_release_m'):
+                     'max_start_distance_m', 'path_hold_m', 'path_release_m',
+                     'wifi_coverage_scale'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
         if self.path_release_m and not self.path_release_m > self.path_hold_m:

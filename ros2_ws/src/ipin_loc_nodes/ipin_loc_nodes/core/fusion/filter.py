@@ -293,6 +293,7 @@ class PoseFilter:
             return
         z = np.array([[fix.x], [fix.y]])
         R = _clip_psd(cfg.wifi_cov_scale * fix.cov, cfg.wifi_min_sigma_m**2)  # noqa: N806
+        R = R + np.eye(DIM_Z) * self._coverage_var()  # noqa: N806
         y = z - self.kf.H @ self.kf.x
         S = self.kf.H @ self.kf.P @ self.kf.H.T + R  # noqa: N806
         d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
@@ -307,6 +308,19 @@ class PoseFilter:
         self._consecutive_gated = 0
         self.kf.update(z, R=R)
         self.counters['wifi_applied'] += 1
+
+    def _coverage_var(self) -> float:
+        """Variance (m^2) a WiFi fix gains because the state is off the training coverage:
+        a locator trained on the training paths can only answer with a place on them, so where
+        the state is d metres from them (beyond path_hold_m), the fix is at least that far off:
+        (wifi_coverage_scale * (d - path_hold_m))^2; 0 without paths."""
+        cfg = self.config
+        if self.paths is None or cfg.wifi_coverage_scale <= 0:
+            return 0.0
+        d = self.paths.distance_on_floor(float(self.kf.x[STATE_X, 0]),
+                                         float(self.kf.x[STATE_Y, 0]), self.floor_tracker.floor)
+        excess = max(0.0, d - cfg.path_hold_m)
+        return (cfg.wifi_coverage_scale * excess) ** 2 if math.isfinite(excess) else 0.0
 
     def _constrain_to_paths(self, t: float) -> None:
         """Pull the state toward the nearest training paths of its floor (a measurement of
