@@ -20,6 +20,7 @@ from ipin_loc_msgs_py import AccessPoint, WifiScan, qos, topics
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.fusion.filter import PoseFilter, fuse_events
+from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
 from ipin_loc_nodes.core.types import MapPose, OdomPose, WifiFix
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import parse_logfile
@@ -125,8 +126,8 @@ def test_deep_pdr_node_integrates_windows_like_the_core(ros_env, harness, sim_di
     model = Model.load(tiny_bundle)
     log = parse_logfile(sim_dir / 'sim_test_01.txt')
     windows = windows_from_streams(imu_stream(log), mag_stream(log), model.window)[60:100]
-    predictor, integrator = model.deep_pdr(), model.integrator()
-    expected = [integrator.step(w.t_end, predictor.predict(w.data)) for w in windows]
+    pdr, integrator = StreamingDeepPdr(model.deep_pdr()), model.integrator()
+    expected = [integrator.step(w.t_end, pdr.step(w)) for w in windows]
 
     poses = harness.collect(PoseWithCovarianceStamped, topics.PDR_POSE)
     activity = harness.collect(Float32, topics.PDR_ACTIVITY)
@@ -161,6 +162,7 @@ def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim
     scans = [s for s in log.wifi if log.posi[0, 0] <= s.stamp <= log.posi[-1, 0]]
     harness.watch_diagnostics()
     fixes = harness.collect(PoseWithCovarianceStamped, topics.WIFI_POSE)
+    no_fix = harness.collect(Header, topics.WIFI_NO_FIX)
     pub = harness.publisher(String, topics.WIFI)
     proc = start_node('wifi_locator', ros_env, tiny_bundle)
     try:
@@ -171,23 +173,26 @@ def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim
         empty = WifiScan(stamp=scans[-1].stamp + 1.0, access_points=(
             AccessPoint('aa:bb:cc:dd:ee:ff', 'unknown', 2437, -50.0),))
         pub.publish(String(data=empty.to_json()))
-        wait_for(lambda: len(fixes) == len(scans) + 1, 60, 'a pose for every scan')
+        wait_for(lambda: len(fixes) + len(no_fix) == len(scans) + 1, 60, 'an answer per scan')
         wait_for(lambda: harness.diagnostics.get('ipin_loc/wifi_locator', {})
                  .get('dropped scan_malformed') == '1', 10, 'malformed scan counted')
+        diag = harness.diagnostics['ipin_loc/wifi_locator']
         assert proc.poll() is None
     finally:
         out = stop_node(proc)
     assert proc.returncode == 0, out
-    assert fixes[-1].pose.covariance[0] == -1.0  # invalid: no known access point
-    valid = fixes[:-1]
-    assert [_stamp(m) for m in valid] == pytest.approx([s.stamp for s in scans], abs=1e-9)
+    # a scan without a fix is no pose (robot_localization would fuse it): /wifi/no_fix
+    no_fix_stamps = [h.stamp.sec + h.stamp.nanosec * 1e-9 for h in no_fix]
+    assert no_fix_stamps[-1] == pytest.approx(empty.stamp, abs=1e-9)
+    assert diag['invalid fixes'] == str(len(no_fix))
+    assert sorted([_stamp(m) for m in fixes] + no_fix_stamps[:-1]) == pytest.approx(
+        [s.stamp for s in scans], abs=1e-9)
+    assert len(fixes) > 0.8 * len(scans)
     truth, _ = interpolate_constant_speed(landmarks_of(log, Model.load(tiny_bundle).frame),
-                                          np.array([_stamp(m) for m in valid]))
-    xy = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in valid
-                   if m.pose.covariance[0] != -1.0])
-    ok = np.array([m.pose.covariance[0] != -1.0 for m in valid])
-    assert ok.mean() > 0.8
-    assert float(np.median(np.hypot(*(xy - truth[ok]).T))) < 15.0
+                                          np.array([_stamp(m) for m in fixes]))
+    xy = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in fixes])
+    assert all(m.pose.covariance[0] > 0 for m in fixes)
+    assert float(np.median(np.hypot(*(xy - truth).T))) < 15.0
 
 
 def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tiny_bundle):
@@ -220,7 +225,8 @@ def test_kalman_fusion_node_pulls_drifting_pdr_toward_wifi(ros_env, harness, tin
         elif topic == topics.WIFI_POSE:
             core_events.append(conversions.wifi_fix_from_msg(msg, model.frame))
     paths = model.path_projector()  # the node's path constraint
-    expected = fuse_events(PoseFilter(cfg, t0, 0.0, 0.0, 0, paths=paths), core_events)
+    expected = fuse_events(PoseFilter(cfg, t0, 0.0, 0.0, 0, paths=paths,
+                                      heading_map=model.heading_map('deep')), core_events)
 
     fused = harness.collect(PoseWithCovarianceStamped, topics.FUSED_POSE)
     pubs = {topic: harness.publisher(msg_type, topic) for topic, msg_type in (

@@ -3,8 +3,11 @@
 # Filter defaults come from the model (fusion config stored at training); set a key here to
 # override it (the result then differs from `ipin-loc run --batch`, which uses the model's).
 # Load with --ros-args --params-file config/kalman_fusion.yaml
-kalman_fusion:
+/**/kalman_fusion:  # this node in any namespace (-r __ns:=/x); '/**:' would apply to every node
   ros__parameters:
+    qos: live             # 'live' (BEST_EFFORT sensor subscriptions, VOLATILE /initialpose,
+                          # KEEP_LAST 200 outputs) or 'replay' (RELIABLE + KEEP_ALL, lossless;
+                          # what ipin-loc run uses); read only
     model_dir: ''         # REQUIRED: trained model directory (ipin-loc train); exit 2 if missing
     lag: 2.0              # wall seconds to wait for a slower input (PDR, pressure, a pending
                           # WiFi fix) before going on without it; events older than what was
@@ -29,6 +32,8 @@ kalman_fusion:
     # max_consecutive_gated: 3    # after this many rejections in a row, the next fix is applied
     # heading_bias_sigma_deg: 10.0  # EKF heading-bias state, initial std (deg); 0: off
     # heading_bias_walk_deg: 0.5    # its random walk (deg per sqrt(s))
+    # heading_map_weight: 1.0     # share of the heading map's correction (the PDR heading error
+                                  # learned by position from the training logs); 0: off
     # pressure_delay_s: 0.5       # a barometer sample stamped t counts from t + delay (s), so a
                                   # pose need not wait for the next sample; 0: no delay
     # path_sigma_m: 3.0           # path constraint: the projection of the state onto the

@@ -77,7 +77,7 @@ class StreamResult:
                 f'{self.play_wall_s:.2f} s, graph start-up {self.start_wall_s:.1f} s, '
                 f'ROS_DOMAIN_ID {self.domain_id})')
         if self.recorded:
-            text += f'; recorded {sum(self.recorded.values())} poses'
+            text += f'; recorded {sum(self.recorded.values())} messages'
         return text
 
 
@@ -294,7 +294,8 @@ def _run_streaming(args, model: Model, domain_id: int) -> StreamResult:
         wall0 = time.monotonic()
         node_output: TextIO = open(os.devnull, 'w') if args.quiet else sys.stderr
         graph = ProcessGraph(args.model, args.params, out=node_output,
-                             overrides={'kalman_fusion': {'lag': float(args.lag)}})
+                             overrides={'kalman_fusion': {'lag': float(args.lag)}},
+                             qos_mode=qos.REPLAY)
         listener = RunListener(model.frame, args.stages, args.record)
         stop = threading.Event()
         run = _Run(args, model, listener, graph, stop)

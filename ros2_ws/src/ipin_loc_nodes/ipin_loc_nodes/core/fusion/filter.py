@@ -82,16 +82,18 @@ class PoseFilter:
     """Streaming PDR + WiFi + barometer fusion; every add returns the poses it completed."""
 
     def __init__(self, config: FusionConfig, t0: float, x0: float, y0: float,
-                 floor0: int, paths=None) -> None:
+                 floor0: int, paths=None, heading_map=None) -> None:
         """paths: a core.projection.PathProjector of the training paths, for the path
         constraint (config.path_sigma_m) and the start check (config.max_start_distance_m,
-        OutsideModelError); None: neither."""
+        OutsideModelError); None: neither. heading_map: a core.fusion.heading_map.HeadingMap
+        of the PDR's heading error by position (config.heading_map_weight); None: none."""
         for name, v in (('t0', t0), ('x0', x0), ('y0', y0)):
             if not math.isfinite(v):
                 raise ValueError(f'{name} must be finite, got {v!r}')
         check_start_in_model_area(paths, float(x0), float(y0), config)
         self.config = config
         self.paths = paths if config.path_sigma_m > 0 else None
+        self.heading_map = heading_map if config.heading_map_weight > 0 else None
         self.t0 = quantize_seconds(float(t0))
         self.floor_tracker = BarometricFloorTracker(int(floor0), self.t0, config.floor)
         self._gate = config.gate_chi2
@@ -110,6 +112,7 @@ class PoseFilter:
         self._t_state = self.t0  # time the filter state refers to
         self._odom_ref: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, xy, cov)
         self._odom_at_state: np.ndarray | None = None  # odom xy interpolated at _t_state
+        self._odom_yaw = math.nan  # heading of the odom move being applied (rad, odom frame)
         self._pending: list[tuple[float, int, Event]] = []  # after _t_state, awaiting odom
         self._next_k = 0
         self._last_t = -math.inf
@@ -183,6 +186,7 @@ class PoseFilter:
             ref = (self.t0, ref[1] + f * (xy - ref[1]), ref[2] + f * (cov - ref[2]))
         if self._odom_at_state is None:
             self._odom_at_state = ref[1]
+        self._odom_yaw = float(event.yaw)
         out = self._advance(ref, (t, xy, cov))
         self._odom_ref = (t, xy, cov)
         return out
@@ -267,6 +271,12 @@ class PoseFilter:
                              + cfg.process_noise_per_s * (t - self._t_state))
         if q_odom is not None:
             q = q + (frac - frac_prev) * q_odom
+        if self.heading_map is not None:  # the heading error learned where the state is
+            a = cfg.heading_map_weight * self.heading_map.correction(
+                float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0]),
+                self.floor_tracker.floor)
+            u = np.array([math.cos(a) * u[0] - math.sin(a) * u[1],
+                          math.sin(a) * u[0] + math.cos(a) * u[1]])
         if self.dim_x == DIM_X:
             self.kf.predict(u=u.reshape(DIM_X, 1), Q=q)
         else:  # EKF step: x += R(b) u; F is the Jacobian of that in b
@@ -345,8 +355,18 @@ class PoseFilter:
             self._constrain_to_paths(t)
         self._next_k += 1
         self.counters['outputs'] += 1
-        return MapPose(t=t, x=float(self.kf.x[STATE_X, 0]), y=float(self.kf.x[STATE_Y, 0]),
-                       floor=self.floor_tracker.floor, cov=self.kf.P[:DIM_X, :DIM_X].copy())
+        x, y = float(self.kf.x[STATE_X, 0]), float(self.kf.x[STATE_Y, 0])
+        # The heading: the PDR's, turned by the estimated bias (whose variance is the heading's
+        # as far as the filter knows; without the bias state the filter knows none: NaN).
+        bias, bias_var = 0.0, math.nan
+        if self.dim_x > DIM_X:
+            bias, bias_var = float(self.kf.x[STATE_BIAS, 0]), float(self.kf.P[-1, -1])
+        yaw = math.remainder(self._odom_yaw + bias, math.tau)
+        c, s_ = math.cos(bias), math.sin(bias)
+        ox, oy = self._odom_at_state  # map -> odom: x_map = T + R(bias) x_odom
+        return MapPose(t=t, x=x, y=y, floor=self.floor_tracker.floor,
+                       cov=self.kf.P[:DIM_X, :DIM_X].copy(), yaw=yaw, yaw_var=bias_var,
+                       map_to_odom=(x - (c * ox - s_ * oy), y - (s_ * ox + c * oy), bias))
 
 
 def fuse_events(pose_filter: PoseFilter, events: Iterable[Event]) -> list[MapPose]:
