@@ -15,6 +15,11 @@ benchmarks/RESULTS.md between the markers of its own section.
 
 Usage: nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py [--trials 01 21] [--seed 0]
            [--cache out/new_routes] [--data DIR] [--no-results]
+           [--fusion NAME=VALUE ...] [--novelty NAME=VALUE ...] [--projection NAME=VALUE ...]
+The overrides change the deep system only (what each new-route setting buys), e.g.
+`--fusion wifi_coverage_scale=0 path_release_m=0 wifi_same_floor_only=false --novelty
+novelty_power=0 novelty_reject_ratio=0 --projection release_distance_m=null` is the system
+without any of them.
 """
 
 from __future__ import annotations
@@ -68,13 +73,43 @@ def cached_bundle(cache: Path, trial: str, train_paths: list[Path], config,
     return out, True
 
 
-def evaluate_trial(model_dir: Path, log) -> dict:
-    """Stage errors of the deep and the classic system on one log, and the WiFi counters."""
+def parse_overrides(items: list[str]) -> dict:
+    """['name=value', ...] -> {name: value}, values as JSON (true, 0, 1.5, null) or text."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition('=')
+        if not sep:
+            raise SystemExit(f'eval_new_routes: expected NAME=VALUE, got {item!r}')
+        try:
+            out[name] = json.loads(value)
+        except json.JSONDecodeError:
+            out[name] = value
+    return out
+
+
+def evaluate_trial(model_dir: Path, log, overrides: dict | None = None) -> dict:
+    """Stage errors of the deep and the classic system on one log, and the WiFi counters.
+    overrides (deep system only, to measure what each setting buys): 'fusion' FusionConfig
+    fields, 'novelty' NoveltyConfig fields, 'projection' PathProjector attributes."""
+    from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
     from ipin_loc_nodes.data.model import Model
     from ipin_loc_nodes.offline.ablation import evaluate_logs, localizer
 
+    overrides = overrides or {}
     model = Model.load(model_dir)
     deep = localizer(model, 'deep', 'vae')
+    if overrides.get('fusion'):
+        deep.fusion = dataclasses.replace(deep.fusion, **overrides['fusion'])
+    if overrides.get('novelty'):
+        locator = model.vae_locator(NoveltyConfig(**overrides['novelty']))
+        deep.make_wifi = lambda: locator.locate
+    if overrides.get('projection'):
+        def projector():
+            p = model.path_projector()
+            for name, value in overrides['projection'].items():
+                setattr(p, name, value)
+            return p
+        deep.make_projector = projector
     _, deep_errs, deep_res = evaluate_logs(deep, [log])
     classic = localizer(model, 'weinberg', 'knn', paths=False, bias=False)
     _, classic_errs, _ = evaluate_logs(classic, [log])
@@ -131,7 +166,20 @@ def main(argv: list[str] | None = None) -> int:
                     help='trained bundles, one per left-out trial (out/new_routes)')
     ap.add_argument('--json', type=Path, help='also write the per-trial errors here')
     ap.add_argument('--no-results', action='store_true', help='do not touch RESULTS.md')
+    ap.add_argument('--fusion', nargs='+', default=[], metavar='NAME=VALUE',
+                    help='override FusionConfig fields of the deep system (e.g. '
+                    'wifi_coverage_scale=0); implies --no-results')
+    ap.add_argument('--novelty', nargs='+', default=[], metavar='NAME=VALUE',
+                    help='override NoveltyConfig fields (e.g. novelty_power=0); implies '
+                    '--no-results')
+    ap.add_argument('--projection', nargs='+', default=[], metavar='NAME=VALUE',
+                    help='override PathProjector attributes (e.g. release_distance_m=null); '
+                    'implies --no-results')
     args = ap.parse_args(argv)
+    overrides = {k: parse_overrides(getattr(args, k)) for k in ('fusion', 'novelty', 'projection')}
+    if any(overrides.values()):
+        args.no_results = True
+        print(f'[new-routes] overrides of the deep system: {overrides}')
 
     from ipin_loc_nodes.offline.training import (
         TrainConfig,
@@ -161,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         train = [p for p in train_paths if trial_of(p) != trial]
         model_dir, new = cached_bundle(args.cache, trial, train, config, print)
         trained += new
-        per_trial[trial] = evaluate_trial(model_dir, load_logs(val, print)[0])
+        per_trial[trial] = evaluate_trial(model_dir, load_logs(val, print)[0], overrides)
         r = per_trial[trial]
         print(f'[new-routes] trial {trial}: p75 deep PDR {p75(r["deep"]["pdr"]):.2f} final '
               f'{p75(r["deep"]["projected"]):.2f} m, classic final '
@@ -174,8 +222,10 @@ def main(argv: list[str] | None = None) -> int:
                f"p75 (m) of the IPIN metric per stage: train on the validation split's training "
                f'logs minus every log of the trial, localise its repetition 03 from its first '
                f'landmark. Deep: the default system; classic: Weinberg + kNN + KF + projection. '
-               f'Seed {args.seed}, trials {" ".join(per_trial)}. Command: `nice -n 10 '
-               f'.venv/bin/python benchmarks/eval_new_routes.py --seed {args.seed}` '
+               f'Seed {args.seed}, trials {" ".join(per_trial)}'
+               f'{"" if set(per_trial) == set(TRIALS) else " (a subset of the 12)"}. Command: '
+               f'`nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py --seed {args.seed}'
+               f'{"" if set(per_trial) == set(TRIALS) else " --trials " + " ".join(per_trial)}` '
                f'({minutes:.1f} min, {trained} of the {len(per_trial)} trainings included, the '
                f'others from its cache) on '
                f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n{table}\n')
@@ -184,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps(
             {t: {k: ({s: v.tolist() for s, v in r[k].items()} if isinstance(r[k], dict)
                      else r[k]) for k in r} for t, r in per_trial.items()}, indent=1) + '\n')
-    if not args.no_results and set(per_trial) == set(TRIALS):
+    if not args.no_results:
         write_results(section)
         print(f'wrote {RESULTS.relative_to(REPO)}')
     return 0
