@@ -348,9 +348,9 @@ def test_wifi_fixes_lose_weight_where_the_state_is_off_the_training_coverage():
         assert fusion.counters['wifi_applied'] == 1
         return poses[-1].y
 
-    assert y_after_fix() == pytest.approx(8.0 * 45.0 / 46.0)
+    assert y_after_fix(wifi_coverage_scale=1.0) == pytest.approx(8.0 * 45.0 / 46.0)
     assert y_after_fix(wifi_coverage_scale=2.0) == pytest.approx(8.0 * 153.0 / 154.0)
-    assert y_after_fix(wifi_coverage_scale=0.0) == pytest.approx(8.0 * 9.0 / 10.0)
+    assert y_after_fix() == pytest.approx(8.0 * 9.0 / 10.0)  # off by default
 
 
 def test_a_start_far_from_every_training_position_is_refused():

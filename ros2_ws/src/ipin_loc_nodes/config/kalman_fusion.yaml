@@ -43,6 +43,8 @@
     # path_release_m: 5.0         # this distance (a route not walked in training); 0: no let-go
     # wifi_same_floor_only: true  # a fix on another floor than the filter's moves only the
                                   # floor vote, not the position (counted)
+    # wifi_coverage_scale: 0.0    # > 0: fixes gain (scale * (d - path_hold_m))^2 m^2 where the
+                                  # state is d m off the training paths; 0: off
     # max_start_distance_m: 500.0 # an /initialpose farther than this from every training
                                   # position is refused (ERROR on /diagnostics): a log of
                                   # another building than the model; 0: no check

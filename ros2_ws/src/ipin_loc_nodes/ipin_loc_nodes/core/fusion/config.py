@@ -63,10 +63,11 @@ class FusionConfig:
         5.0, 'Distance (m) from the nearest training position from which on the path '
         'constraint no longer applies (see path_hold_m); 0: no let-go.')
     wifi_coverage_scale: float = setting(
-        1.0, 'A WiFi locator only answers with places on the training paths: where the state '
+        0.0, 'A WiFi locator only answers with places on the training paths: where the state '
         'is d m from them (beyond path_hold_m, a route not walked in training), each fix gains '
-        '(scale * (d - path_hold_m))^2 of variance per axis (m^2); 0: off. Only applies when '
-        'the filter is given paths and path_sigma_m > 0.')
+        '(scale * (d - path_hold_m))^2 of variance per axis (m^2); 0 (the default): off, as it '
+        'also keeps good fixes from pulling back a PDR that drifted off the paths. Only applies '
+        'when the filter is given paths and path_sigma_m > 0.')
     pressure_delay_s: float = setting(
         0.5, 'The barometer is applied this late (s): a sample stamped t counts from '
         't + delay on. Longer than the longest gap between barometer samples, it lets the '
