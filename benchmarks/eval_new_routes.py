@@ -115,8 +115,9 @@ def evaluate_trial(model_dir: Path, log, overrides: dict | None = None) -> dict:
     _, classic_errs, _ = evaluate_logs(classic, [log])
     fixes = deep_res[0].wifi
     return {'deep': deep_errs[0], 'classic': classic_errs[0],
-            'wifi_scans': len(fixes), 'wifi_valid': sum(f.valid for f in fixes),
-            'wifi_novel_rejected': sum((not f.valid) and np.isfinite(f.novelty) for f in fixes)}
+            'wifi_scans': len(fixes), 'wifi_valid': int(sum(f.valid for f in fixes)),
+            'wifi_novel_rejected': int(sum((not f.valid) and bool(np.isfinite(f.novelty))
+                                           for f in fixes))}
 
 
 def p75(errors) -> float:
