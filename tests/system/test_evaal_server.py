@@ -63,6 +63,20 @@ def test_online_trial_from_start_to_the_405_finish(serve):
     assert isinstance(again, Finished) and len(client.estimates()) == 5  # nothing recorded
 
 
+def test_each_call_may_pass_its_own_horizon(serve):
+    """The aligned second call of `ipin-loc evaal` (causal.aligned_horizon): the trial time
+    moves by each call's horizon, to the microsecond, and the estimates are recorded then."""
+    stamps = (5.0, 5.3, 6.623455, 6.623457, 7.0)
+    data = [f'ACCE;{t:.6f};{100 + i:.3f};0.1;9.8;0.2;3' for i, t in enumerate(stamps)]
+    server = serve(TrialConfig('t', data, INIPOS, V=3, S=15))
+    client = EvaalClient(server.base_url, 't')
+    assert client.nextdata(horizon=0.5).splitlines() == data[:2]
+    assert client.nextdata(POS, horizon=1.123456).splitlines() == data[2:3]  # to 6.623456
+    assert client.nextdata(POS, horizon=0.5).splitlines() == data[3:]
+    client.nextdata(POS)
+    assert [e[0] for e in client.estimates()] == pytest.approx([5.0, 5.5, 6.623, 7.123])
+
+
 def test_bad_parameters_are_422_and_change_nothing(serve):
     server = serve(TrialConfig('t', lines(), INIPOS))
     client = EvaalClient(server.base_url, 't')

@@ -5,9 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ipin_loc_nodes.bag.converter import ChunkConverter
 from ipin_loc_nodes.core.types import MapPose
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig, last_closed_window_end
-from ipin_loc_nodes.evaal.causal import extrapolate, last_grid_time
+from ipin_loc_nodes.evaal.causal import (
+    WINDOW_MARGIN_S,
+    aligned_horizon,
+    extrapolate,
+    last_grid_time,
+)
 from ipin_loc_nodes.evaal.protocol import (
     Position,
     ProtocolError,
@@ -98,3 +104,49 @@ def test_last_grid_time_and_extrapolation():
     assert extrapolate(rows, 10.5).x == 1.0  # a row at t itself: no extrapolation
     assert extrapolate(rows, 20.0).x == pytest.approx(2.0 + 2.0 * 1.5)  # capped at 1.5 s
     assert extrapolate(rows[:1], 12.0).x == 0.0  # one row: held
+
+
+def test_aligned_horizon_lands_just_after_a_window_end():
+    assert aligned_horizon(61.8976, 0.5) == pytest.approx(0.1824)  # -> 62.08
+    assert aligned_horizon(62.0, 0.5) == pytest.approx(0.08)
+    assert aligned_horizon(62.08, 0.5) == pytest.approx(0.5)  # already aligned: one stride
+    assert aligned_horizon(62.079, 0.5) == pytest.approx(0.001)
+    assert 0 < aligned_horizon(7.31, 0.5, margin_s=0.0) <= 0.5
+
+
+def test_lines_before_an_aligned_time_close_the_window_just_before_it(real_logs_dir):
+    """On a real log, chunked like the server does from the aligned trial times: the IMU and
+    magnetometer messages published from the lines before T = e + margin close the window
+    ending at e (as the windower decides from their stamps) nearly always."""
+    cfg = WindowConfig()
+    path = real_logs_dir / 'IPIN2023_T3_TrainingTrial01_repetition03.txt'
+    lines = [ln for ln in path.read_text(errors='replace').splitlines() if ln.strip()]
+    lines = [ln for ln in lines if line_timestamp(ln) is not None and ln[:4] != 'POSI']
+    stamps = np.array([line_timestamp(ln) for ln in lines])
+    converter = ChunkConverter('test')
+    done, t = 0, stamps[0] + 0.5
+
+    def serve_to(t: float) -> None:  # the server's chunks: the next lines stamped before t
+        nonlocal done
+        end = done
+        while end < len(lines) and stamps[end] < t:
+            end += 1
+        converter.feed(lines[done:end])
+        done = end
+
+    serve_to(t)
+    t = round(t + aligned_horizon(t, cfg.stride_s), 6)
+    hits, times = 0, 0
+    while t < stamps[-1] - 1.0:
+        serve_to(t)
+        first, last = converter.first_stamp, converter.last_stamp
+        reached = last_closed_window_end(cfg, first['/imu'], first['/magnetic_field'],
+                                         last['/imu'], last['/magnetic_field'])
+        t = round(t + cfg.stride_s, 6)
+        if reached is None:  # before the first window (1 s of data)
+            assert t < stamps[0] + 2.5
+            continue
+        assert reached <= t - cfg.stride_s - WINDOW_MARGIN_S + 1e-9
+        hits += abs(reached - (t - cfg.stride_s - WINDOW_MARGIN_S)) < 1e-6
+        times += 1
+    assert times > 250 and hits >= 0.99 * times

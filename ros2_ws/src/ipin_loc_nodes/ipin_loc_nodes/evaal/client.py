@@ -131,7 +131,8 @@ class EvaalClient:
                  horizon: float = DEFAULT_HORIZON_S) -> str | Finished:
         """Online: record `position` for the current trial time (None: send none), get the
         lines of the next `horizon` seconds. Finished on 405."""
-        params = {'horizon': f'{horizon:g}', 'label': f'c{next(self._labels)}'}
+        params = {'horizon': f'{horizon:.6f}'.rstrip('0').rstrip('.'),  # no rounding to %g
+                  'label': f'c{next(self._labels)}'}
         if position is not None:
             params['position'] = position.to_text()
         while True:

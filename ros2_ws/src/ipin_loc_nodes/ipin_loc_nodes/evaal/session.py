@@ -8,13 +8,17 @@ the first line (the trial's start). The graph and the runner's own node are thos
 
 Online, the estimate sent for trial time T is causal: it is the graph's /projected_pose at
 the last output grid time g the graph can reach from the lines stamped before T, carried on
-to T with the last step's velocity (`extrapolate`). Which g that is follows from the data, not
-from waiting: a window ending at e is closed by the first IMU sample at or after e
-(core.windows.last_closed_window_end over the stamps published), the fusion emits every grid
-time up to the last PDR pose, and its reorder buffer waits for nothing else (the barometer
-counts from stamp + 0.5 s, a pending WiFi fix comes from wifi_locator). The client waits for
-that row, then asks for the next chunk; only when a row never comes (a window skipped for a
-gap in the data) does it go on after STALL_S, counted as `late`.
+to T with the last step's velocity (`extrapolate`; the row itself when g = T). The second
+call's horizon puts every later T just after an IMU window end (`aligned_horizon`: window end
++ 0.08 s, when the lines before T close that window), so g is the newest row the data can
+give: at most the fusion grid's offset from the window grid (+ 0.08 s) before T.
+Which g that is follows from the data, not from waiting: a window ending at e is closed by the
+first IMU sample at or after e (core.windows.last_closed_window_end over the stamps published),
+the fusion emits every grid time up to the last PDR pose, and its reorder buffer waits for
+nothing else (the barometer counts from stamp + 0.5 s, a pending WiFi fix comes from
+wifi_locator). The client waits for that row, then asks for the next chunk; only when a row
+never comes (a window skipped for a gap in the data) does it go on after STALL_S, counted as
+`late`.
 Offline, every line goes through the graph at once, the rows (those `run` writes) are POSTed.
 """
 
@@ -43,7 +47,7 @@ from ipin_loc_nodes.core.types import MapPose
 from ipin_loc_nodes.core.windows import last_closed_window_end
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
 from ipin_loc_nodes.data.model import Model
-from ipin_loc_nodes.evaal.causal import extrapolate, last_grid_time
+from ipin_loc_nodes.evaal.causal import aligned_horizon, extrapolate, last_grid_time
 from ipin_loc_nodes.evaal.client import EvaalClient, EvaalError, Finished
 from ipin_loc_nodes.evaal.protocol import Position, line_timestamp, next_slack
 from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
@@ -238,26 +242,27 @@ class EvaalSession:
         return Position(float(lon), float(lat), int(pose.floor))
 
     def _online(self, listener: RunListener, source: _Source, initial: Position) -> None:
-        horizon = self.args.horizon
         period = self.model.fusion.output_period_s
-        pace = None if self.args.rate is None else horizon / self.args.rate
+        stride = self.model.window.stride_s
         slack = self.S
         wall0 = time.monotonic()
-        last_call = None
+        last_call, last_h = None, None
         position, pose, t, t0 = None, None, None, None
         k = 0
         while True:
             if self.hook:
                 self.hook(k, t)
-            if pace is not None:
-                delay = wall0 + k * pace - time.monotonic()
+            # the first call learns t0; the second is aligned (causal.aligned_horizon)
+            horizon = self.args.horizon if k != 1 else aligned_horizon(t, stride)
+            if self.args.rate is not None and t is not None:  # paced by the trial time
+                delay = wall0 + (t - t0) / self.args.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
             now = time.monotonic()
             if last_call is not None:
-                slack = next_slack(slack, self.V, self.S, horizon, now - last_call)
+                slack = next_slack(slack, self.V, self.S, last_h, now - last_call)
                 self.result.min_slack_s = min(self.result.min_slack_s, slack)
-            last_call = now
+            last_call, last_h = now, horizon
             answer = self.client.nextdata(position, horizon)
             timed_out = isinstance(answer, Finished) and answer.timed_out
             if position is not None and not timed_out:  # the server has recorded it
