@@ -6,7 +6,8 @@ real-time factor at --max (log seconds of the trial over the wall seconds from i
 to its 405) on the largest log, and the slack margin at --rate 1 (the least remaining slack the
 client saw, of S = 15 s, V = 3) over the first RATE1_S seconds of a log.
 `--accuracy`: every validation log (`*_repetition03`) served by the test server, online at
---max and offline, against `run --batch` on the same logs and model: pooled IPIN errors.
+--max and offline, against `run --batch` on the same logs and model, whole and on the served
+lines only (from the first landmark on, as the server serves them): pooled IPIN errors.
 
     benchmarks/bench_evaal.py --model MODEL [--data LOGDIR] [--accuracy] [--out DIR]
 """
@@ -24,7 +25,7 @@ import numpy as np
 from ipin_loc_nodes.data.estimates import read_est_csv, write_est_csv
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.model import Model
-from ipin_loc_nodes.evaal.protocol import line_timestamp
+from ipin_loc_nodes.evaal.protocol import line_timestamp, parse_position
 from ipin_loc_nodes.evaal.server import EvaalServer, TrialConfig, trial_from_log
 from ipin_loc_nodes.evaal.session import run_evaal
 from ipin_loc_nodes.offline.evaluation import score_log
@@ -85,19 +86,35 @@ def pooled(logs: list[Path], ests: list[Path]) -> dict[str, float]:
             'p90': float(np.percentile(errors, 90))}
 
 
+def served_lines_log(trial: TrialConfig, path: Path) -> Path:
+    """What the server serves of a trial, as a logfile for `run --batch`: its lines, the
+    initial position as a POSI line at the first line's stamp."""
+    pos = parse_position(trial.inipos)
+    t0 = next(t for line in trial.lines if (t := line_timestamp(line)) is not None)
+    posi = f'POSI;{t0!r};1;{pos.lat!r};{pos.lon!r};{pos.floor};0'
+    path.write_text('\n'.join([posi, *trial.lines]) + '\n')
+    return path
+
+
 def accuracy(model_dir: Path, logs: list[Path], out: Path) -> dict[str, dict[str, float]]:
     model = Model.load(model_dir)
     trials = [trial_from_log(log, V=3, S=3600) for log in logs]
     offline = [trial_from_log(log, name=f'{log.stem}_offline', V=0, S=3600, offline=True)
                for log in logs]
     server = EvaalServer([*trials, *offline]).serve_in_thread()
-    files: dict[str, list[Path]] = {'batch': [], 'online --max': [], 'offline': []}
+    files: dict[str, list[Path]] = {'batch': [], 'batch, served lines': [],
+                                    'online --max': [], 'offline': []}
     try:
-        for log in logs:
+        for log, trial in zip(logs, trials):
             t = time.monotonic()
             batch = out / f'{log.stem}.batch.csv'
             write_est_csv(batch, run_batch(Localizer.from_model(model),
                                            parse_logfile(log)).estimates)
+            served = out / f'{log.stem}.served.csv'
+            text = served_lines_log(trial, out / f'{log.stem}.served.txt')
+            write_est_csv(served, run_batch(Localizer.from_model(model),
+                                            parse_logfile(text)).estimates)
+            files['batch, served lines'].append(served)
             online = out / f'{log.stem}.online.csv'
             result = evaal_once(server, log.stem, model_dir, model, online)
             off = out / f'{log.stem}.offline.csv'
