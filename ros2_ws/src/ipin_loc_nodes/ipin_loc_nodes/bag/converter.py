@@ -227,6 +227,11 @@ class ChunkConverter:
     def held(self) -> int:
         return len(self._acc)
 
+    @property
+    def first_held(self) -> float | None:
+        """The stamp (s) of the first accelerometer sample held back, None: none."""
+        return float(self._acc[0, 0]) if len(self._acc) else None
+
     def feed(self, lines, final: bool = False) -> list[tuple[int, str, bytes]]:
         """Lines of one chunk -> (log time ns, topic, CDR bytes) in stamp order."""
         for line in lines:

@@ -39,7 +39,8 @@ from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 from std_msgs.msg import String
 
 from ipin_loc_msgs_py import qos, topics
-from ipin_loc_msgs_py.stamps import quantize_seconds
+from ipin_loc_msgs_py.stamps import quantize_seconds, seconds_to_ns
+from ipin_loc_msgs_py.stream_marks import StreamMark
 
 from ipin_loc_nodes.bag.converter import ChunkConverter
 from ipin_loc_nodes.core.fusion.filter import check_start_in_model_area
@@ -102,6 +103,7 @@ class _Source:
                      for t, cls in MESSAGE_TYPES.items()}
         self.initial = node.create_publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE,
                                              qos.LATCHED)
+        self.marks = node.create_publisher(String, topics.STREAM_MARKS, qos.MARKS)
         self.converter = ChunkConverter('evaal')
         self.max_stamp = -math.inf
 
@@ -113,7 +115,8 @@ class _Source:
             if time.monotonic() > deadline:
                 raise RunError('graph not subscribed to the sensor topics after 30 s')
             time.sleep(0.05)
-        while self.initial.get_subscription_count() == 0:
+        while self.initial.get_subscription_count() == 0 or \
+                self.marks.get_subscription_count() == 0:
             check('at start-up')
             time.sleep(0.05)
 
@@ -136,10 +139,25 @@ class _Source:
         self._publish(self.initial, self.converter.initial_pose(
             t, position.lat, position.lon, position.floor, model.frame))
 
-    def publish_lines(self, lines: list[str], final: bool = False) -> None:
+    def publish_lines(self, lines: list[str], before: float | None = None,
+                      final: bool = False) -> None:
+        """One chunk's messages, then the stream mark that says what is complete: every
+        topic up to `before` (the chunk's end; an accelerometer sample the converter still
+        holds comes later), or, `final`, every topic ended."""
         for ns, topic, data in self.converter.feed(lines, final=final):
             self._publish(self.pubs[topic], data)
             self.max_stamp = max(self.max_stamp, ns * 1e-9)
+        counts = dict(self.converter.counts)
+        if final:
+            mark = StreamMark.ended(counts)
+        else:
+            before_ns = seconds_to_ns(before)
+            next_ns = dict.fromkeys(counts, before_ns)
+            held = self.converter.first_held
+            if held is not None:
+                next_ns[topics.IMU] = min(before_ns, seconds_to_ns(held))
+            mark = StreamMark(counts, next_ns)
+        self._publish(self.marks, String(data=mark.to_json()))
 
     def window_reached(self, model: Model) -> float | None:
         """The end of the last IMU window the windower has closed on what went out."""
@@ -201,9 +219,12 @@ class EvaalSession:
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         node_output = open(os.devnull, 'w') if self.args.quiet else sys.stderr
         lag = OFFLINE_LAG_S if self.args.offline else FUSION_LAG_S
-        # the source is this process, on this host: lossless replay QoS, as `ipin-loc run`
+        # The source is this process, on this host: lossless replay QoS, as `ipin-loc run`,
+        # and the fusion in replay mode: it waits for its inputs on the source's stream marks
+        # (in-band), never on the wall clock (lag unused).
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'lag': lag}}, qos_mode=qos.REPLAY)
+                             overrides={'kalman_fusion': {'lag': lag, 'replay': True}},
+                             qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()
         run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False,
@@ -277,8 +298,8 @@ class EvaalSession:
                 source.publish_initial(t0, initial, self.model)
                 self.result.estimates.append((t0, self._pose_of(initial, t0)))
                 wall0 = time.monotonic()
-            source.publish_lines(lines)
             t = quantize_seconds(t + horizon)
+            source.publish_lines(lines, before=t)
             k += 1
             pose = self._causal_estimate(listener, source, t0, t, period)
             self.result.max_input_stamp.append(source.max_stamp)
