@@ -56,8 +56,8 @@ from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 from ipin_loc_nodes.runtime.runner import Phone, RunError, RunListener, _Run
 
 STALL_S = 5.0  # wall seconds to wait for a row the data says must come
-FUSION_LAG_S = 30.0  # online the graph is fed in-band: the fusion's lag only for failures
-OFFLINE_LAG_S = 3.0  # offline: the end of the log waits out the lag, as in `ipin-loc run`
+FUSION_LAG_S = 30.0  # the fusion runs in replay mode (marks): its lag is not used; kept as
+OFFLINE_LAG_S = 3.0  # `ipin-loc run` passes it (the runner's checks read args.lag)
 PUBLISH_STALL_S = 60.0
 MESSAGE_TYPES = {topics.IMU: Imu, topics.MAGNETIC_FIELD: MagneticField,
                  topics.PRESSURE: FluidPressure, topics.WIFI: String}
