@@ -14,11 +14,11 @@ call's horizon puts every later T just after an IMU window end (`aligned_horizon
 give: at most the fusion grid's offset from the window grid (+ 0.08 s) before T.
 Which g that is follows from the data, not from waiting: a window ending at e is closed by the
 first IMU sample at or after e (core.windows.last_closed_window_end over the stamps published),
-the fusion emits every grid time up to the last PDR pose, and its reorder buffer waits for
-nothing else (the barometer counts from stamp + 0.5 s, a pending WiFi fix comes from
-wifi_locator). The client waits for that row, then asks for the next chunk; only when a row
-never comes (a window skipped for a gap in the data) does it go on after STALL_S, counted as
-`late`.
+the fusion emits every grid time up to the last PDR pose, and its reorder buffer (replay mode)
+waits for nothing else: after each chunk the source's stream mark says every sensor topic is
+complete before the chunk's end, and a pending WiFi fix comes from wifi_locator. The client
+waits for that row, then asks for the next chunk; only when a row never comes (a window skipped
+for a gap in the data) does it go on after STALL_S, counted as `late`.
 Offline, every line goes through the graph at once, the rows (those `run` writes) are POSTed.
 """
 
