@@ -8,13 +8,17 @@ the first line (the trial's start). The graph and the runner's own node are thos
 
 Online, the estimate sent for trial time T is causal: it is the graph's /projected_pose at
 the last output grid time g the graph can reach from the lines stamped before T, carried on
-to T with the last step's velocity (`extrapolate`). Which g that is follows from the data, not
-from waiting: a window ending at e is closed by the first IMU sample at or after e
-(core.windows.last_closed_window_end over the stamps published), the fusion emits every grid
-time up to the last PDR pose, and its reorder buffer waits for nothing else (the barometer
-counts from stamp + 0.5 s, a pending WiFi fix comes from wifi_locator). The client waits for
-that row, then asks for the next chunk; only when a row never comes (a window skipped for a
-gap in the data) does it go on after STALL_S, counted as `late`.
+to T with the last step's velocity (`extrapolate`; the row itself when g = T). The second
+call's horizon puts every later T just after an IMU window end (`aligned_horizon`: window end
++ 0.08 s, when the lines before T close that window), so g is the newest row the data can
+give: at most the fusion grid's offset from the window grid (+ 0.08 s) before T.
+Which g that is follows from the data, not from waiting: a window ending at e is closed by the
+first IMU sample at or after e (core.windows.last_closed_window_end over the stamps published),
+the fusion emits every grid time up to the last PDR pose, and its reorder buffer (replay mode)
+waits for nothing else: after each chunk the source's stream mark says every sensor topic is
+complete before the chunk's end, and a pending WiFi fix comes from wifi_locator. The client
+waits for that row, then asks for the next chunk; only when a row never comes (a window skipped
+for a gap in the data) does it go on after STALL_S, counted as `late`.
 Offline, every line goes through the graph at once, the rows (those `run` writes) are POSTed.
 """
 
@@ -35,7 +39,8 @@ from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 from std_msgs.msg import String
 
 from ipin_loc_msgs_py import qos, topics
-from ipin_loc_msgs_py.stamps import quantize_seconds
+from ipin_loc_msgs_py.stamps import quantize_seconds, seconds_to_ns
+from ipin_loc_msgs_py.stream_marks import StreamMark
 
 from ipin_loc_nodes.bag.converter import ChunkConverter
 from ipin_loc_nodes.core.fusion.filter import check_start_in_model_area
@@ -43,7 +48,7 @@ from ipin_loc_nodes.core.types import MapPose
 from ipin_loc_nodes.core.windows import last_closed_window_end
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
 from ipin_loc_nodes.data.model import Model
-from ipin_loc_nodes.evaal.causal import extrapolate, last_grid_time
+from ipin_loc_nodes.evaal.causal import aligned_horizon, extrapolate, last_grid_time
 from ipin_loc_nodes.evaal.client import EvaalClient, EvaalError, Finished
 from ipin_loc_nodes.evaal.protocol import Position, line_timestamp, next_slack
 from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
@@ -51,8 +56,8 @@ from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 from ipin_loc_nodes.runtime.runner import Phone, RunError, RunListener, _Run
 
 STALL_S = 5.0  # wall seconds to wait for a row the data says must come
-FUSION_LAG_S = 30.0  # online the graph is fed in-band: the fusion's lag only for failures
-OFFLINE_LAG_S = 3.0  # offline: the end of the log waits out the lag, as in `ipin-loc run`
+FUSION_LAG_S = 30.0  # the fusion runs in replay mode (marks): its lag is not used; kept as
+OFFLINE_LAG_S = 3.0  # `ipin-loc run` passes it (the runner's checks read args.lag)
 PUBLISH_STALL_S = 60.0
 MESSAGE_TYPES = {topics.IMU: Imu, topics.MAGNETIC_FIELD: MagneticField,
                  topics.PRESSURE: FluidPressure, topics.WIFI: String}
@@ -98,6 +103,7 @@ class _Source:
                      for t, cls in MESSAGE_TYPES.items()}
         self.initial = node.create_publisher(PoseWithCovarianceStamped, topics.INITIAL_POSE,
                                              qos.LATCHED)
+        self.marks = node.create_publisher(String, topics.STREAM_MARKS, qos.MARKS)
         self.converter = ChunkConverter('evaal')
         self.max_stamp = -math.inf
 
@@ -109,7 +115,8 @@ class _Source:
             if time.monotonic() > deadline:
                 raise RunError('graph not subscribed to the sensor topics after 30 s')
             time.sleep(0.05)
-        while self.initial.get_subscription_count() == 0:
+        while self.initial.get_subscription_count() == 0 or \
+                self.marks.get_subscription_count() == 0:
             check('at start-up')
             time.sleep(0.05)
 
@@ -132,10 +139,25 @@ class _Source:
         self._publish(self.initial, self.converter.initial_pose(
             t, position.lat, position.lon, position.floor, model.frame))
 
-    def publish_lines(self, lines: list[str], final: bool = False) -> None:
+    def publish_lines(self, lines: list[str], before: float | None = None,
+                      final: bool = False) -> None:
+        """One chunk's messages, then the stream mark that says what is complete: every
+        topic up to `before` (the chunk's end; an accelerometer sample the converter still
+        holds comes later), or, `final`, every topic ended."""
         for ns, topic, data in self.converter.feed(lines, final=final):
             self._publish(self.pubs[topic], data)
             self.max_stamp = max(self.max_stamp, ns * 1e-9)
+        counts = dict(self.converter.counts)
+        if final:
+            mark = StreamMark.ended(counts)
+        else:
+            before_ns = seconds_to_ns(before)
+            next_ns = dict.fromkeys(counts, before_ns)
+            held = self.converter.first_held
+            if held is not None:
+                next_ns[topics.IMU] = min(before_ns, seconds_to_ns(held))
+            mark = StreamMark(counts, next_ns)
+        self._publish(self.marks, String(data=mark.to_json()))
 
     def window_reached(self, model: Model) -> float | None:
         """The end of the last IMU window the windower has closed on what went out."""
@@ -197,9 +219,12 @@ class EvaalSession:
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         node_output = open(os.devnull, 'w') if self.args.quiet else sys.stderr
         lag = OFFLINE_LAG_S if self.args.offline else FUSION_LAG_S
-        # the source is this process, on this host: lossless replay QoS, as `ipin-loc run`
+        # The source is this process, on this host: lossless replay QoS, as `ipin-loc run`,
+        # and the fusion in replay mode: it waits for its inputs on the source's stream marks
+        # (in-band), never on the wall clock (lag unused).
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'lag': lag}}, qos_mode=qos.REPLAY)
+                             overrides={'kalman_fusion': {'lag': lag, 'replay': True}},
+                             qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()
         run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False,
@@ -238,26 +263,27 @@ class EvaalSession:
         return Position(float(lon), float(lat), int(pose.floor))
 
     def _online(self, listener: RunListener, source: _Source, initial: Position) -> None:
-        horizon = self.args.horizon
         period = self.model.fusion.output_period_s
-        pace = None if self.args.rate is None else horizon / self.args.rate
+        stride = self.model.window.stride_s
         slack = self.S
         wall0 = time.monotonic()
-        last_call = None
+        last_call, last_h = None, None
         position, pose, t, t0 = None, None, None, None
         k = 0
         while True:
             if self.hook:
                 self.hook(k, t)
-            if pace is not None:
-                delay = wall0 + k * pace - time.monotonic()
+            # the first call learns t0; the second is aligned (causal.aligned_horizon)
+            horizon = self.args.horizon if k != 1 else aligned_horizon(t, stride)
+            if self.args.rate is not None and t is not None:  # paced by the trial time
+                delay = wall0 + (t - t0) / self.args.rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
             now = time.monotonic()
             if last_call is not None:
-                slack = next_slack(slack, self.V, self.S, horizon, now - last_call)
+                slack = next_slack(slack, self.V, self.S, last_h, now - last_call)
                 self.result.min_slack_s = min(self.result.min_slack_s, slack)
-            last_call = now
+            last_call, last_h = now, horizon
             answer = self.client.nextdata(position, horizon)
             timed_out = isinstance(answer, Finished) and answer.timed_out
             if position is not None and not timed_out:  # the server has recorded it
@@ -272,8 +298,8 @@ class EvaalSession:
                 source.publish_initial(t0, initial, self.model)
                 self.result.estimates.append((t0, self._pose_of(initial, t0)))
                 wall0 = time.monotonic()
-            source.publish_lines(lines)
             t = quantize_seconds(t + horizon)
+            source.publish_lines(lines, before=t)
             k += 1
             pose = self._causal_estimate(listener, source, t0, t, period)
             self.result.max_input_stamp.append(source.max_stamp)
