@@ -4,6 +4,7 @@ phone's track equal to the batch path's."""
 from __future__ import annotations
 
 import shutil
+import threading
 
 import numpy as np
 import rclpy
@@ -12,7 +13,7 @@ from ros_harness import Harness, wait_for
 
 from ipin_loc_nodes.cli import main
 from ipin_loc_nodes.data.estimates import read_est_csv
-from ipin_loc_nodes.node_common import new_executor
+from ipin_loc_nodes.node_common import new_executor, spin
 from ipin_loc_nodes.runtime.container import build
 
 
@@ -54,9 +55,11 @@ def test_container_builds_namespaced_nodes_with_their_own_diagnostics(ros_env, t
         assert sorted(n.get_fully_qualified_name() for n in nodes)[:2] == [
             '/phone_00/deep_pdr', '/phone_00/imu_windower']
         for node in nodes:
-            node.diag.publish()
             executor.add_node(node)
-        wait_for(lambda: len(names) >= 10, 30, 'diagnostics of ten nodes')
+        # spun, the nodes publish their diagnostics every second (a publish before the
+        # harness has matched them would be lost)
+        threading.Thread(target=spin, args=(executor,), daemon=True).start()
+        wait_for(lambda: len(names) >= 10, 60, 'diagnostics of ten nodes')
         assert 'ipin_loc/phone_01/kalman_fusion' in names
     finally:
         executor.shutdown(timeout_sec=1.0)

@@ -105,8 +105,12 @@ def run(args: argparse.Namespace) -> int:
 
     _step(2, total, 'training deep PDR, WiFi VAE, baselines and projection paths')
     model = out / 'model'
+    # The default PDR of the bundle: on real logs the one chosen on the validation split
+    # (Weinberg, README "Accuracy"); on the simulator's walks the network is the better one
+    # (demo graph p75 3.00 m with it, 4.84 m with Weinberg; README "The demo").
+    default_pdr = TrainConfig.default_pdr if args.data else 'deep'
     train_bundle(load_logs(train_paths), model,
-                 TrainConfig(pdr_epochs=args.epochs, seed=args.seed))
+                 TrainConfig(pdr_epochs=args.epochs, seed=args.seed, default_pdr=default_pdr))
 
     _step(3, total, 'streaming each test log through the ROS 2 graph (ipin-loc run)')
     est_dir = out / 'est'
