@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from ipin_loc_nodes.commands.errors import CommandError
 
 # Command name -> one-line help, in the order --help lists them; the module
 # ipin_loc_nodes.commands.<name> (with '-' as '_') has add_arguments(parser) and run(args).
@@ -60,6 +63,15 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except CommandError as exc:
+        print(f'ipin-loc {args.command}: {exc}', file=sys.stderr)
+        return exc.exit_status
+    except Exception as exc:  # a bug: one line for the user, the traceback on request
+        if os.environ.get('IPIN_LOC_DEBUG'):
+            raise
+        print(f'ipin-loc {args.command}: internal error: {type(exc).__name__}: {exc} '
+              '(IPIN_LOC_DEBUG=1 shows the traceback)', file=sys.stderr)
+        return 1
 
 
 if __name__ == '__main__':
