@@ -19,10 +19,11 @@ access_points = st.builds(
     AccessPoint,
     bssid=st.text(min_size=1, max_size=20),
     ssid=st.text(max_size=20),
-    frequency_mhz=st.integers(-2**40, 2**40),
+    frequency_mhz=st.integers(-2**31, 2**31 - 1),
     rss_dbm=finite,
 )
-scans = st.builds(WifiScan, stamp=finite, access_points=st.lists(access_points, max_size=8))
+log_times = st.floats(0.0, 2.0**31 - 1.0)
+scans = st.builds(WifiScan, stamp=log_times, access_points=st.lists(access_points, max_size=8))
 
 
 @given(scans)

@@ -19,9 +19,11 @@ import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-from ipin_loc_msgs_py.wifi_scan import MessageError
+from ipin_loc_msgs_py.wifi_scan import MessageError, decode_json
 
 SCHEMA_VERSION = 1
+MAX_JSON_CHARS = 1024 * 1024  # a mark names a handful of topics
+INT64_MAX = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -43,22 +45,24 @@ class StreamMark:
 
     @classmethod
     def from_json(cls, text: str) -> StreamMark:
-        try:
-            d = json.loads(text)
-        except (json.JSONDecodeError, TypeError) as exc:
-            raise MessageError(f'stream mark is not JSON: {exc}') from None
+        """MessageError for anything malformed (counts and stamps are int64 >= 0)."""
+        d = decode_json(text, 'stream mark', MAX_JSON_CHARS)
         if not isinstance(d, dict) or d.get('version') != SCHEMA_VERSION:
             raise MessageError(f'stream mark: expected version {SCHEMA_VERSION}, got {d!r:.80}')
         counts, next_ns = d.get('counts'), d.get('next_ns', {})
         if not isinstance(counts, dict) or not isinstance(next_ns, dict):
             raise MessageError('stream mark: counts and next_ns must be objects')
         for value in counts.values():
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise MessageError(f'stream mark: count {value!r} is not a count')
+            if not _int64(value):
+                raise MessageError(f'stream mark: count {value!r:.40} is not a count')
         for value in next_ns.values():
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
-                raise MessageError(f'stream mark: next_ns {value!r} is not a stamp')
+            if value is not None and not _int64(value):
+                raise MessageError(f'stream mark: next_ns {value!r:.40} is not a stamp')
         return cls(counts, next_ns)
+
+
+def _int64(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int) and 0 <= value <= INT64_MAX
 
 
 class StreamProgress:

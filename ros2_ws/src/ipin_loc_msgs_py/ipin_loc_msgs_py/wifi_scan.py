@@ -1,7 +1,9 @@
 """WifiScan: one WiFi scan as JSON in the `data` field of std_msgs/String.
 
 ROS 2 has no standard WiFi message, so the graph carries scans as versioned JSON. Decoding is
-strict: every malformed input raises `MessageError`, so a node can count and drop it.
+strict: every malformed input raises `MessageError` (and nothing else: not a huge integer, an
+integer of thousands of digits, deep nesting or a huge text), so a node can count and drop it.
+The stamp is a log time a message header can carry (`stamps.is_log_time`).
 """
 
 from __future__ import annotations
@@ -10,7 +12,11 @@ import json
 import math
 from dataclasses import dataclass
 
+from ipin_loc_msgs_py.stamps import is_log_time
+
 SCHEMA_VERSION = 1
+MAX_JSON_CHARS = 4 * 1024 * 1024  # a scan of thousands of access points is ~100 kB
+FREQUENCY_LIMIT_MHZ = 2**31  # an int32 (WiFi bands lie between 2400 and 7200 MHz)
 
 
 class MessageError(ValueError):
@@ -33,11 +39,9 @@ class AccessPoint:
             raise MessageError(f'ssid must be a string, got {self.ssid!r}')
         if isinstance(self.frequency_mhz, bool) or not isinstance(self.frequency_mhz, int):
             raise MessageError(f'frequency_mhz must be an integer, got {self.frequency_mhz!r}')
-        if isinstance(self.rss_dbm, bool) or not isinstance(self.rss_dbm, (int, float)):
-            raise MessageError(f'rss_dbm must be a number, got {self.rss_dbm!r}')
-        if not math.isfinite(self.rss_dbm):
-            raise MessageError(f'rss_dbm must be finite, got {self.rss_dbm!r}')
-        object.__setattr__(self, 'rss_dbm', float(self.rss_dbm))
+        if not -FREQUENCY_LIMIT_MHZ <= self.frequency_mhz < FREQUENCY_LIMIT_MHZ:
+            raise MessageError(f'frequency_mhz {str(self.frequency_mhz)[:20]} out of range')
+        object.__setattr__(self, 'rss_dbm', _finite(self.rss_dbm, 'rss_dbm'))
 
 
 @dataclass(frozen=True)
@@ -48,11 +52,10 @@ class WifiScan:
     access_points: tuple[AccessPoint, ...]
 
     def __post_init__(self) -> None:
-        if isinstance(self.stamp, bool) or not isinstance(self.stamp, (int, float)):
-            raise MessageError(f'stamp must be a number, got {self.stamp!r}')
-        if not math.isfinite(self.stamp):
-            raise MessageError(f'stamp must be finite, got {self.stamp!r}')
-        object.__setattr__(self, 'stamp', float(self.stamp))
+        stamp = _finite(self.stamp, 'stamp')
+        if not is_log_time(stamp):
+            raise MessageError(f'stamp {stamp!r} is not a log time a stamp can carry')
+        object.__setattr__(self, 'stamp', stamp)
         if not isinstance(self.access_points, (tuple, list)):
             raise MessageError('access_points must be a list')
         for ap in self.access_points:
@@ -81,12 +84,7 @@ class WifiScan:
 
     @classmethod
     def from_json(cls, text: str | bytes) -> WifiScan:
-        try:
-            obj = json.loads(text)
-        except (json.JSONDecodeError, UnicodeDecodeError, TypeError) as exc:
-            raise MessageError(f'WifiScan: not JSON: {exc}') from None
-        except RecursionError:  # e.g. '[[[[...' from a corrupted message
-            raise MessageError('WifiScan: JSON nested too deeply') from None
+        obj = decode_json(text, 'WifiScan')
         if not isinstance(obj, dict):
             raise MessageError('WifiScan: top level must be an object')
         version = _field(obj, 'version')
@@ -109,6 +107,32 @@ class WifiScan:
                 )
             )
         return cls(stamp=_field(obj, 'stamp'), access_points=tuple(parsed))
+
+
+def decode_json(text: str | bytes, what: str, max_chars: int = MAX_JSON_CHARS):
+    """json.loads for a message: MessageError for anything it cannot take (not text, too
+    long, not JSON, an integer of more than 4300 digits, nesting too deep)."""
+    if isinstance(text, (str, bytes, bytearray)) and len(text) > max_chars:
+        raise MessageError(f'{what}: {len(text)} characters, more than {max_chars}')
+    try:
+        return json.loads(text)
+    except (ValueError, TypeError) as exc:  # JSONDecodeError, UnicodeDecodeError, digits
+        raise MessageError(f'{what}: not JSON: {str(exc)[:120]}') from None
+    except RecursionError:  # e.g. '[[[[...' from a corrupted message
+        raise MessageError(f'{what}: JSON nested too deeply') from None
+
+
+def _finite(value, name: str) -> float:
+    """A JSON number as a finite float; MessageError otherwise (a 400-digit integer too)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MessageError(f'{name} must be a number, got {value!r:.80}')
+    try:
+        number = float(value)
+    except OverflowError:
+        raise MessageError(f'{name}: integer too large') from None
+    if not math.isfinite(number):
+        raise MessageError(f'{name} must be finite, got {value!r}')
+    return number
 
 
 def _field(obj: dict, name: str):
