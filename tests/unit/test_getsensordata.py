@@ -152,7 +152,7 @@ def test_fuzzed_lines_raise_nothing_but_logfile_error(edits):
     except LogfileError as exc:
         assert 'fuzz.txt' in str(exc)
         return
-    data_lines = [ln.strip() for ln in text.splitlines()
+    data_lines = [ln.strip() for ln in text.split('\n')  # lines end at '\n' only
                   if ln.strip() and not ln.strip().startswith('%')]
     assert sum(log.counts.values()) + sum(log.skipped.values()) == len(data_lines)
     for arr in (log.acce, log.gyro, log.magn, log.ahrs, log.pres, log.posi):

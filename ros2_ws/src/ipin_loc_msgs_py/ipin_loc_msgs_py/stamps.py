@@ -25,9 +25,9 @@ class StampError(ValueError):
 
 
 def is_log_time(t: float) -> bool:
-    """A log time the pipeline can carry: finite, >= 0 (an MCAP log time) and below 2**31 s
-    (a stamp's int32 seconds; rounding to nanoseconds included)."""
-    return 0.0 <= t <= SEC_LIMIT and round(t * 1e9) < SEC_LIMIT * NS_PER_S  # NaN: False
+    """A log time the pipeline can carry: finite, >= 0 (an MCAP log time) and below
+    2**31 - 1 s (a stamp's int32 seconds, after rounding to nanoseconds)."""
+    return 0.0 <= t < SEC_LIMIT - 1  # NaN compares False
 
 
 def seconds_to_ns(t: float) -> int:

@@ -6,8 +6,13 @@ and /ground_truth (every landmark, for evaluation), all in log-time order. Value
 `core.sensor_streams`, the functions the batch path uses, so both paths see the same numbers.
 
 The output is byte-identical on repeat: rosbags' CDR serializer zeroes padding, the MCAP options
-are fixed and no wall-clock time is written. Memory stays flat in log length: messages are
-serialized one at a time from per-topic generators merged by time.
+are fixed and no wall-clock time is written. Memory stays flat in log length: the log is read
+part by part (getsensordata.iter_parts), each part's messages are built by the ChunkConverter the
+live source uses, and a small reorder heap writes them in the order of one merge by (time, topic
+rank) of the whole log (a line cannot lie more than MAX_STAMP_JUMP_S behind the log's clock, so
+that bounds what the heap holds). The pose topics are added at the first landmark, the metadata
+record "ipin_loc" (datum, skipped lines) at the end. An accelerometer sample waits for the
+gyroscope and AHRS samples after it: in a log without either sensor, they wait to the end.
 
 Pure: no rclpy. argparse lives only in `main()` and `add_arguments()`.
 """
@@ -16,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import heapq
+import itertools
 import json
 import math
 import sys
@@ -28,11 +34,19 @@ import numpy as np
 
 from ipin_loc_msgs_py import pose_layout, topics
 from ipin_loc_msgs_py.frame import LocalFrame
-from ipin_loc_msgs_py.stamps import seconds_to_stamp, stamp_to_ns
+from ipin_loc_msgs_py.stamps import quantize_seconds, seconds_to_ns, seconds_to_stamp, stamp_to_ns
 
 from ipin_loc_nodes.bag.format import qos_profile_dict, typestore_for
 from ipin_loc_nodes.bag.writer import Ros2McapWriter
-from ipin_loc_nodes.data.getsensordata import LineParser, LogfileError, SensorLog, parse_logfile
+from ipin_loc_nodes.data.files import OutputError, atomic_output, check_outputs
+from ipin_loc_nodes.data.getsensordata import (
+    MAX_STAMP_JUMP_S,
+    LineParser,
+    LogfileError,
+    LogSummary,
+    SensorLog,
+    iter_parts,
+)
 from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream, pressure_stream
 
 IMU_TYPE = 'sensor_msgs/msg/Imu'
@@ -187,11 +201,15 @@ class _Messages:
                              covariance=cov))
             yield ns, rank, topic, self.store.serialize_cdr(msg, POSE_TYPE)
 
-    def merged(self) -> Iterator[tuple]:
+    def merged(self, initial: bool = True) -> Iterator[tuple]:
+        """Every message, merged by (time, topic rank); `initial`: the first landmark of
+        the log's POSI rows is the log's first (so it is also /initialpose)."""
         streams = [self.imu(), self.mag(), self.pressure(), self.wifi()]
         if self.datum is not None and len(self.log.posi):
-            streams += [self.poses(topics.INITIAL_POSE, self.log.posi[:1], LANDMARK_VAR_XY),
-                        self.poses(topics.GROUND_TRUTH, self.log.posi, LANDMARK_VAR_XY)]
+            if initial:
+                streams.append(self.poses(topics.INITIAL_POSE, self.log.posi[:1],
+                                          LANDMARK_VAR_XY))
+            streams.append(self.poses(topics.GROUND_TRUTH, self.log.posi, LANDMARK_VAR_XY))
         # Stable: equal keys come out in generator order within a stream, topic rank across.
         return heapq.merge(*streams, key=lambda m: (m[0], m[1]))
 
@@ -213,15 +231,24 @@ class ChunkConverter:
     have done with it.
     """
 
-    def __init__(self, name: str = '<live>') -> None:
+    def __init__(self, name: str = '<live>', datum: LocalFrame | None = None) -> None:
         self.parser = LineParser(name)
-        self._messages = _Messages(SensorLog(path=name), None)
+        self._messages = _Messages(SensorLog(path=name), datum)
         self._acc = np.empty((0, 4))
         self._gyro = np.empty((0, 4))
         self._ahrs = np.empty((0, 7))
+        self._landmarks = 0  # POSI rows converted (a datum given: into pose messages)
         self.first_stamp: dict[str, float] = {}
         self.last_stamp: dict[str, float] = {}
         self.counts: dict[str, int] = dict.fromkeys(SENSOR_TOPICS, 0)
+
+    @property
+    def datum(self) -> LocalFrame | None:
+        return self._messages.datum
+
+    @datum.setter
+    def datum(self, frame: LocalFrame | None) -> None:
+        self._messages.datum = frame
 
     @property
     def held(self) -> int:
@@ -236,8 +263,14 @@ class ChunkConverter:
         """Lines of one chunk -> (log time ns, topic, CDR bytes) in stamp order."""
         for line in lines:
             self.parser.feed(line)
+        if final:
+            self.parser.flush()  # as at the end of a file
         self.parser.end_scan()
-        part = self.parser.drain(keep=False)
+        return self.take(self.parser.drain(keep=False), final)
+
+    def take(self, part: SensorLog, final: bool = False) -> list[tuple[int, str, bytes]]:
+        """What this converter's parser drained -> its messages (feed, or a file read part by
+        part, whose scans need not end with the part)."""
         acc = np.concatenate([self._acc, part.acce])
         self._gyro = np.concatenate([self._gyro, part.gyro])
         self._ahrs = np.concatenate([self._ahrs, part.ahrs])
@@ -251,12 +284,15 @@ class ChunkConverter:
         self._acc = acc[n:]
         self._messages.log = SensorLog(path=part.path, acce=acc[:n], gyro=self._gyro,
                                        ahrs=self._ahrs, magn=part.magn, pres=part.pres,
-                                       wifi=part.wifi)
-        out = [(ns, topic, bytes(data)) for ns, _, topic, data in self._messages.merged()]
+                                       wifi=part.wifi, posi=part.posi)
+        initial = self._landmarks == 0
+        self._landmarks += len(part.posi)
+        out = [(ns, topic, bytes(data))
+               for ns, _, topic, data in self._messages.merged(initial=initial)]
         for ns, topic, _ in out:
             self.first_stamp.setdefault(topic, ns * 1e-9)
             self.last_stamp[topic] = ns * 1e-9
-            self.counts[topic] += 1
+            self.counts[topic] = self.counts.get(topic, 0) + 1
         # Keep what the held and future samples interpolate from: two rows before them.
         t_next = self._acc[0, 0] if len(self._acc) else (acc[-1, 0] if len(acc) else None)
         if t_next is not None:
@@ -296,51 +332,112 @@ def parse_datum(text: str) -> LocalFrame:
 
 
 def convert(log_path: str | Path, out_path: str | Path,
-            datum: LocalFrame | None = None, datum_source: str = 'given',
-            parsed: SensorLog | None = None) -> ConvertStats:
-    """Convert one logfile. Without a datum, the first landmark of the log is the datum.
-    `parsed`: parse_logfile(log_path), when the caller has it already.
+            datum: LocalFrame | None = None, datum_source: str = 'given') -> ConvertStats:
+    """Convert one logfile, part by part (flat memory). Without a datum, the first landmark
+    of the log is the datum.
 
-    Raises LogfileError for an unusable log. The file is written to a temporary name and
-    renamed, so a failed conversion leaves no half-written MCAP behind.
+    Raises LogfileError for an unusable log, ConvertError for an output that is the log. The
+    file is written to a temporary name and renamed, so a failed conversion leaves no
+    half-written MCAP behind (and an existing one untouched).
     """
     t0 = time.perf_counter()
     log_path, out_path = Path(log_path), Path(out_path)
-    log = parsed if parsed is not None else parse_logfile(log_path)
-    if datum is None and len(log.posi):
-        datum = LocalFrame(float(log.posi[0, 2]), float(log.posi[0, 3]))
-        datum_source = 'first landmark of the log'
-    elif datum is None:
-        datum_source = 'none'
-    messages = _Messages(log, datum)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.name + '.part')
     try:
-        with open(tmp, 'wb') as stream:
-            writer = Ros2McapWriter(stream)
-            for topic, msgtype, latched in TOPIC_ORDER:
-                if topic in (topics.INITIAL_POSE, topics.GROUND_TRUTH) and (
-                        datum is None or not len(log.posi)):
-                    continue
-                durability = 'transient_local' if latched else 'volatile'
-                writer.add_topic(topic, msgtype, [qos_profile_dict(durability=durability)])
-            writer.add_metadata(METADATA_NAME, {
-                'version': METADATA_VERSION,
-                'source_log': log_path.name,
-                'datum': json.dumps(datum.to_dict()) if datum else '',
-                'datum_source': datum_source,
-                'skipped_lines': json.dumps(dict(sorted(log.skipped.items()))),
-            })
-            for ns, _, topic, data in messages.merged():
-                writer.write(topic, ns, data)
-            writer.finish()
-        tmp.replace(out_path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        check_outputs([log_path], [out_path])
+    except OutputError as exc:
+        raise ConvertError(str(exc)) from None
+    with atomic_output(out_path) as stream:
+        writer = Ros2McapWriter(stream)
+        for topic, msgtype in SENSOR_TYPES.items():
+            writer.add_topic(topic, msgtype, [qos_profile_dict()])
+        conversion = _FileConversion(log_path.name, writer, datum)
+        for part in iter_parts(log_path, parser=conversion.converter.parser):
+            conversion.add(part)
+        conversion.finish()
+        if datum is None and conversion.converter.datum is not None:
+            datum, datum_source = conversion.converter.datum, 'first landmark of the log'
+        elif datum is None:
+            datum_source = 'none'
+        skipped = conversion.converter.parser.skipped
+        writer.add_metadata(METADATA_NAME, {
+            'version': METADATA_VERSION,
+            'source_log': log_path.name,
+            'datum': json.dumps(datum.to_dict()) if datum else '',
+            'datum_source': datum_source,
+            'skipped_lines': json.dumps(dict(sorted(skipped.items()))),
+        })
+        writer.finish()
+    counts = writer.message_counts
     return ConvertStats(log_path=str(log_path), out_path=str(out_path), datum=datum,
-                        datum_source=datum_source, messages=dict(writer.message_counts),
-                        skipped_lines=dict(log.skipped), log_duration_s=log.duration,
+                        datum_source=datum_source,
+                        messages={t: counts[t] for t, _, _ in TOPIC_ORDER if t in counts},
+                        skipped_lines=dict(skipped),
+                        log_duration_s=conversion.summary.duration,
                         seconds=time.perf_counter() - t0)
+
+
+POSE_TOPICS = tuple((t, m) for t, m, _ in TOPIC_ORDER if t not in SENSOR_TYPES)
+
+
+class _FileConversion:
+    """The parts of one logfile -> the MCAP writer, in the order of one merge of the whole
+    log by (time, topic rank): each part's messages wait in a heap until no later part can
+    bring one before them."""
+
+    def __init__(self, name: str, writer: Ros2McapWriter, datum: LocalFrame | None) -> None:
+        self.converter = ChunkConverter(name, datum)
+        self.writer = writer
+        self.summary = LogSummary(name)
+        self.rank = {topic: i for i, (topic, _, _) in enumerate(TOPIC_ORDER)}
+        self._heap: list[tuple[int, int, int, str, bytes]] = []
+        self._seq = itertools.count()
+        self._landmarks = False
+
+    def add(self, part: SensorLog) -> None:
+        """The next part, as the parser drained it (the frontier is the parser's now)."""
+        if len(part.posi) and not self._landmarks:
+            self._landmarks = True
+            if self.converter.datum is None:  # the first landmark is the datum
+                self.converter.datum = LocalFrame(float(part.posi[0, 2]),
+                                                  float(part.posi[0, 3]))
+            for topic, msgtype in POSE_TOPICS:
+                self.writer.add_topic(topic, msgtype, [qos_profile_dict(
+                    durability='transient_local' if topic == topics.INITIAL_POSE
+                    else 'volatile')])
+        self.summary.add(part)
+        self._push(self.converter.take(part))
+        self._write_before(self._frontier_ns())
+
+    def finish(self) -> None:
+        """After the last part: the accelerometer samples still held, then every message."""
+        self._push(self.converter.take(SensorLog(path=self.summary.path), final=True))
+        self._write_before(None)
+
+    def _push(self, messages) -> None:
+        for ns, topic, data in messages:
+            heapq.heappush(self._heap, (ns, self.rank[topic], next(self._seq), topic, data))
+
+    def _frontier_ns(self) -> int | None:
+        """No later part brings a message stamped before this (ns); None: not known yet."""
+        parser = self.converter.parser
+        if parser.clock is None:
+            return None
+        floor = parser.clock - MAX_STAMP_JUMP_S  # a line further behind is skipped
+        wifi = parser.wifi_scan_open
+        next_t = [max(t, floor) for t in (
+            parser.last_stamp('ACCE'), parser.last_stamp('MAGN'), parser.last_stamp('PRES'),
+            wifi if wifi is not None else parser.last_stamp('WIFI'), parser.last_stamp('POSI'))]
+        held = self.converter.first_held  # parsed already: the floor does not bound it
+        if held is not None:
+            next_t.append(held)
+        return seconds_to_ns(quantize_seconds(min(next_t)))
+
+    def _write_before(self, frontier_ns: int | None) -> None:
+        """Write the heap's messages stamped before frontier_ns (None: all)."""
+        heap = self._heap
+        while heap and (frontier_ns is None or heap[0][0] < frontier_ns):
+            ns, _, _, topic, data = heapq.heappop(heap)
+            self.writer.write(topic, ns, data)
 
 
 def convert_folder(log_dir: str | Path, out_dir: str | Path, datum: LocalFrame | None = None,
@@ -349,7 +446,12 @@ def convert_folder(log_dir: str | Path, out_dir: str | Path, datum: LocalFrame |
     logs = sorted(Path(log_dir).glob('*.txt'))
     if not logs:
         raise ConvertError(f'{log_dir}: no .txt logfile in folder')
-    return [convert(log, Path(out_dir) / f'{log.stem}.mcap', datum, datum_source) for log in logs]
+    outs = [Path(out_dir) / f'{log.stem}.mcap' for log in logs]
+    try:
+        check_outputs(logs, outs, owners=logs)  # before the first is written
+    except OutputError as exc:
+        raise ConvertError(str(exc)) from None
+    return [convert(log, out, datum, datum_source) for log, out in zip(logs, outs)]
 
 
 DATUM_HELP = ('local frame datum: without --datum or --model it is the first landmark (POSI) of '

@@ -6,9 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
-from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
+from ipin_loc_nodes.data.getsensordata import LogfileError, LogSummary, summarize_logfile
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,6 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def format_info(log) -> str:
+    """The report of a LogSummary (or of a parsed SensorLog)."""
+    log = log if isinstance(log, LogSummary) else LogSummary.of(log)
     lines = [
         f'file:        {log.path}',
         f'phone:       {log.manufacturer} {log.phone_model} (Android {log.android_version}), '
@@ -24,26 +24,21 @@ def format_info(log) -> str:
         f'duration:    {log.duration:.1f} s ({log.t_start:.2f} .. {log.t_end:.2f})',
         'sensors:',
     ]
-    arrays = {'ACCE': log.acce, 'GYRO': log.gyro, 'MAGN': log.magn, 'AHRS': log.ahrs,
-              'PRES': log.pres}
-    for tag, arr in arrays.items():
-        if len(arr) > 1:
-            rate = (len(arr) - 1) / (arr[-1, 0] - arr[0, 0]) if arr[-1, 0] > arr[0, 0] else 0.0
-            lines.append(f'  {tag}  {len(arr):7d} samples  {rate:6.1f} Hz')
+    for tag, n in log.samples.items():
+        if n > 1:
+            first, last = log.first_t[tag], log.last_t[tag]
+            rate = (n - 1) / (last - first) if last > first else 0.0
+            lines.append(f'  {tag}  {n:7d} samples  {rate:6.1f} Hz')
         else:
-            lines.append(f'  {tag}  {len(arr):7d} samples  (missing)')
-    scans = log.wifi
-    if scans:
-        stamps = np.array([s.stamp for s in scans])
-        period = float(np.mean(np.diff(stamps))) if len(stamps) > 1 else 0.0
-        aps = {ap.bssid for s in scans for ap in s.access_points}
-        mean_aps = np.mean([len(s.access_points) for s in scans])
-        lines.append(f'  WIFI  {len(scans):7d} scans    every {period:4.1f} s, '
-                     f'{len(aps)} access points, {mean_aps:.1f} per scan')
+            lines.append(f'  {tag}  {n:7d} samples  (missing)')
+    if log.scans:
+        period = ((log.last_scan_t - log.first_scan_t) / (log.scans - 1) if log.scans > 1
+                  else 0.0)
+        lines.append(f'  WIFI  {log.scans:7d} scans    every {period:4.1f} s, '
+                     f'{len(log.bssids)} access points, {log.scan_aps / log.scans:.1f} per scan')
     else:
         lines.append('  WIFI        0 scans    (missing)')
-    other = ', '.join(f'{tag} {n}' for tag, n in sorted(log.counts.items())
-                      if tag in log.other)
+    other = ', '.join(f'{tag} {log.counts[tag]}' for tag in log.other_tags)
     lines.append(f'  other: {other or "none"}')
     floors = sorted({int(f) for f in log.posi[:, 4]}) if len(log.posi) else []
     lines.append(f'landmarks:   {len(log.posi)} POSI, floors {floors}')
@@ -64,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     for i, path in enumerate(args.logs):
         try:
-            log = parse_logfile(path)
+            log = summarize_logfile(path)  # flat memory, whatever the log's length
         except LogfileError as exc:
             print(f'ipin-loc info: {exc}', file=sys.stderr)
             status = 1

@@ -21,7 +21,9 @@ import sys
 from pathlib import Path
 
 from ipin_loc_nodes.commands import plot
+from ipin_loc_nodes.commands.errors import CommandError, UsageError
 from ipin_loc_nodes.data.estimates import write_est_csv
+from ipin_loc_nodes.data.files import OutputError, check_outputs
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
@@ -96,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
         print('ipin-loc run: --plot needs the .txt log (its landmarks)', file=sys.stderr)
         return 2
     outs = [phone.out for phone in phones_of(logs, args.out)]
+    try:  # before anything is written: no output over a log, no two logs into one CSV
+        check_outputs(logs, outs + [args.record] * bool(args.record), logs + ['--record'])
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
     try:
         if args.batch:
             status = 0
@@ -115,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print('ipin-loc run: interrupted', file=sys.stderr)
         return 130
+    except BundleError as exc:  # a component read on first use (a damaged file)
+        raise CommandError(str(exc)) from None
     for log, out in zip(logs, outs):
         if status == 0 and args.plot:
             status = plot.run(argparse.Namespace(log=log, est=out, model=None,
@@ -127,7 +135,9 @@ def _run_batch(args: argparse.Namespace, model: Model) -> int:
         print('ipin-loc run: --batch needs the GetSensorData .txt log', file=sys.stderr)
         return 2
     try:
-        result = run_batch(Localizer.from_model(model), parse_logfile(args.log))
+        log = parse_logfile(args.log)
+        log.require_motion_sensors()  # else '0 rows' says nothing of why
+        result = run_batch(Localizer.from_model(model), log)
     except (LogfileError, ValueError) as exc:
         print(f'ipin-loc run: {exc}', file=sys.stderr)
         return 1

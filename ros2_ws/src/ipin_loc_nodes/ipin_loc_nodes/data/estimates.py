@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ipin_loc_nodes.data.files import atomic_output
+
 HEADER = ('t', 'x', 'y', 'z', 'floor', 'lat', 'lon')
 
 
@@ -73,8 +75,8 @@ def write_est_csv(path: str | Path, est: Estimates) -> None:
             row = int(np.argmin(np.isfinite(c)))
             raise EstimatesError(f'{path}: non-finite {name} at row {row}')
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open('w', newline='') as fh:
+    # A temporary file renamed into place: an interrupted run leaves the old EST.csv or none.
+    with atomic_output(path, 'w', newline='') as fh:
         fh.write(','.join(HEADER) + '\n')
         for i in range(n):
             fh.write(f'{_fmt(est.t[i])},{_fmt(est.x[i])},{_fmt(est.y[i])},{_fmt(est.z[i])},'
@@ -88,7 +90,9 @@ def read_est_csv(path: str | Path) -> Estimates:
         text = path.read_text()
     except OSError as exc:
         raise EstimatesError(f'{path}: cannot read: {exc.strerror}') from None
-    rows = list(csv.reader(text.splitlines()))
+    except UnicodeDecodeError:
+        raise EstimatesError(f'{path}: not a text file') from None
+    rows = list(csv.reader(text.split('\n')))  # lines end at '\n' only
     if not rows or tuple(h.strip() for h in rows[0]) != HEADER:
         got = ','.join(rows[0]) if rows else '(empty file)'
         raise EstimatesError(f'{path}: header must be {",".join(HEADER)!r}, got {got!r}')

@@ -41,7 +41,7 @@ from ipin_loc_nodes.bag.recorder import PoseRecorder
 from ipin_loc_nodes.core.fusion.filter import check_start_in_model_area
 from ipin_loc_nodes.core.types import MapPose
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
-from ipin_loc_nodes.data.getsensordata import parse_logfile
+from ipin_loc_nodes.data.getsensordata import summarize_logfile
 from ipin_loc_nodes.data.landmarks import first_landmark_pose
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.node_common import new_executor, relative, spin
@@ -104,7 +104,8 @@ def prepare_input(log: Path, model: Model, workdir: Path) -> tuple[Path, float]:
     again, for graphs that other players feed)."""
     try:
         if log.suffix != '.mcap':
-            parsed = parse_logfile(log)
+            parsed = summarize_logfile(log)  # flat memory; convert reads it again, as flat
+            parsed.require_motion_sensors()
             _, x0, y0, _ = first_landmark_pose(parsed, model.frame)
             t_end = quantize_seconds(parsed.t_end)
         else:
@@ -118,7 +119,7 @@ def prepare_input(log: Path, model: Model, workdir: Path) -> tuple[Path, float]:
         if log.suffix == '.mcap':
             return log, t_end
         mcap = workdir / (log.stem + '.mcap')
-        convert(log, mcap, datum=model.frame, datum_source='model', parsed=parsed)
+        convert(log, mcap, datum=model.frame, datum_source='model')
         return mcap, t_end
     except (McapFormatError, OSError) as exc:
         raise RunError(f'{log}: {exc}') from None
