@@ -18,6 +18,10 @@ NS_PER_S = 1_000_000_000
 SEC_MIN, SEC_LIMIT = -2**31, 2**31  # builtin_interfaces/Time.sec is an int32
 # quantize_seconds works in int64 nanoseconds: beyond this it would wrap.
 _QUANTIZE_LIMIT_S = 2.0**33
+# A stamp this far (s) ahead of a stream's clock waits for the next one to say whether the
+# stream jumped or the stamp is a glitch (StampGuard); one this far behind is out of order.
+# Real logs: every line within a third of a second of the one before.
+MAX_STAMP_JUMP_S = 60.0
 
 
 class StampError(ValueError):

@@ -20,6 +20,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float32
 
 from ipin_loc_msgs_py import MessageError, topics
+from ipin_loc_msgs_py.stamps import MAX_STAMP_JUMP_S, StampGuard
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig
@@ -65,6 +66,7 @@ class DeepPdr(Node):
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)
         self.last_t = float('-inf')
+        self.guard = StampGuard(MAX_STAMP_JUMP_S)  # a window far ahead waits for the next
 
         self.diag = NodeDiagnostics(self, (topics.IMU_WINDOWS,), stale_after)
         self.pose_pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.PDR_POSE,
@@ -90,6 +92,17 @@ class DeepPdr(Node):
         if window.t_end <= self.last_t:
             return self.diag.drop('out_of_order', f'window {window.t_end:.3f} <= '
                                   f'{self.last_t:.3f}')
+        passed, glitches = self.guard.offer(window.t_end, window)
+        for glitch in glitches:
+            self.diag.drop('glitched_stamp', f'window {glitch.t_end:.3f}: more than '
+                           f'{MAX_STAMP_JUMP_S:g} s ahead of the windows around it')
+        for item in passed:
+            if item.t_end <= self.last_t:  # behind a confirmed jump
+                self.diag.drop('out_of_order', f'window {item.t_end:.3f} <= {self.last_t:.3f}')
+            else:
+                self._step(item)
+
+    def _step(self, window) -> None:
         self.last_t = window.t_end
         try:
             step = self.pdr.step(window)

@@ -1,7 +1,10 @@
 """imu_windower: /imu + /magnetic_field -> /imu/windows (sensor_msgs/Image 32FC1, 16 x 50).
 
 Windows end on the absolute grid k * stride_s of header-stamp time (core.windows), so the
-output depends on the data only, never on wall time or on how the two topics interleave.
+output depends on the data only, never on wall time or on how the two topics interleave. A
+sample stamped far ahead of its stream waits for the next one (stamps.StampGuard): a glitch is
+dropped and counted ('glitched_stamp') without the samples after it; a sample older than the
+last one is dropped as out of order.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image, Imu, MagneticField
 
 from ipin_loc_msgs_py import MessageError, topics
+from ipin_loc_msgs_py.stamps import MAX_STAMP_JUMP_S, StampGuard
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig
@@ -52,6 +56,7 @@ class ImuWindower(Node):
         self.frame_id = declare(self, 'frame_id', topics.PHONE_FRAME, 'Frame of the windows.')
         self.windower = WindowBuffer(self.config)
         self._last_t = {topics.IMU: -math.inf, topics.MAGNETIC_FIELD: -math.inf}
+        self._guards = {t: StampGuard(MAX_STAMP_JUMP_S) for t in self._last_t}
 
         self.diag = NodeDiagnostics(self, (topics.IMU, topics.MAGNETIC_FIELD), stale_after)
         self.diag.extra['skipped gaps'] = lambda: self.windower.skipped_gaps
@@ -71,8 +76,8 @@ class ImuWindower(Node):
         except MessageError as exc:
             self.diag.got(topics.IMU)
             return self.diag.drop('imu_malformed', str(exc))
-        if self._accept(topics.IMU, t):
-            self._publish(self.windower.add_imu(t, accel, gyro, quat))
+        for t_imu, values in self._accept(topics.IMU, t, (accel, gyro, quat)):
+            self._publish(self.windower.add_imu(t_imu, *values))
 
     def on_mag(self, msg: MagneticField) -> None:
         try:
@@ -80,16 +85,29 @@ class ImuWindower(Node):
         except MessageError as exc:
             self.diag.got(topics.MAGNETIC_FIELD)
             return self.diag.drop('mag_malformed', str(exc))
-        if self._accept(topics.MAGNETIC_FIELD, t):
-            self._publish(self.windower.add_mag(t, field))
+        for t_mag, values in self._accept(topics.MAGNETIC_FIELD, t, field):
+            self._publish(self.windower.add_mag(t_mag, values))
 
-    def _accept(self, topic: str, t: float) -> bool:
+    def _accept(self, topic: str, t: float, values) -> list:
+        """The (stamp, values) of `topic` to window now, in order: none while a sample far
+        ahead waits for the next, both once it is confirmed."""
         self.diag.got(topic, t)
         if t < self._last_t[topic]:
             self.diag.drop('out_of_order', f'{topic} stamp {t:.3f} < {self._last_t[topic]:.3f}')
-            return False
-        self._last_t[topic] = t
-        return True
+            return []
+        passed, glitches = self._guards[topic].offer(t, (t, values))
+        for glitch_t, _ in glitches:
+            self.diag.drop('glitched_stamp', f'{topic} stamp {glitch_t:.3f}: more than '
+                           f'{MAX_STAMP_JUMP_S:g} s ahead of the samples around it')
+        out = []
+        for item in passed:
+            if item[0] < self._last_t[topic]:  # behind a confirmed jump
+                self.diag.drop('out_of_order', f'{topic} stamp {item[0]:.3f} < '
+                               f'{self._last_t[topic]:.3f}')
+                continue
+            self._last_t[topic] = item[0]
+            out.append(item)
+        return out
 
     def _publish(self, windows: list) -> None:
         for window in windows:

@@ -34,13 +34,18 @@ import numpy as np
 
 from ipin_loc_msgs_py import pose_layout, topics
 from ipin_loc_msgs_py.frame import LocalFrame
-from ipin_loc_msgs_py.stamps import quantize_seconds, seconds_to_ns, seconds_to_stamp, stamp_to_ns
+from ipin_loc_msgs_py.stamps import (
+    MAX_STAMP_JUMP_S,
+    quantize_seconds,
+    seconds_to_ns,
+    seconds_to_stamp,
+    stamp_to_ns,
+)
 
 from ipin_loc_nodes.bag.format import qos_profile_dict, typestore_for
 from ipin_loc_nodes.bag.writer import Ros2McapWriter
 from ipin_loc_nodes.data.files import OutputError, atomic_output, check_outputs
 from ipin_loc_nodes.data.getsensordata import (
-    MAX_STAMP_JUMP_S,
     LineParser,
     LogfileError,
     LogSummary,

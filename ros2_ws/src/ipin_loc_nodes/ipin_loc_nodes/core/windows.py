@@ -13,6 +13,7 @@ Rows of `ImuWindow.data` (float32, (16, n)): acc x, y, z, |a| (m/s^2); gyro x, y
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -182,6 +183,9 @@ class WindowBuffer:
             window = self._make(t_end)
             if window is None:
                 self.skipped_gaps += 1
+                hole = self._windows_in_hole(self._next_k)  # a jump: skip them at once
+                self.skipped_gaps += hole
+                self._next_k += hole
             else:
                 out.append(window)
                 self.emitted += 1
@@ -190,6 +194,30 @@ class WindowBuffer:
             self._imu.trim_before(next_start)
             self._mag.trim_before(next_start - cfg.mag_delay_s)
         return out
+
+    def _windows_in_hole(self, k: int) -> int:
+        """How many windows after the skipped window k a hole in a stream skips too, among
+        those the data already reaches: they are counted at once, not made one by one (a
+        stream that jumps by 1e9 s would otherwise cost 2e9 windows)."""
+        cfg = self.config
+        last = k
+        for buf, offset in ((self._imu, 0.0), (self._mag, cfg.mag_delay_s)):
+            i = bisect.bisect_left(buf.t, self._t_end(k) - offset)
+            if not 0 < i < len(buf.t) or buf.t[i] - buf.t[i - 1] <= cfg.max_gap_s:
+                continue
+            after = buf.t[i]  # a window ending at or before it (for this stream) spans the hole
+            bound = min(after + offset, self._imu.last_t, self._mag.last_t + cfg.mag_delay_s)
+            j = max(math.floor(bound / cfg.stride_s + _GRID_EPS) + 1, k)
+            while j > k and not self._in_hole(j, after, offset):
+                j -= 1
+            last = max(last, j)
+        return last - k if last - k > 1 else 0  # a window or two: the loop makes them
+
+    def _in_hole(self, j: int, after: float, offset: float) -> bool:
+        """Window j is reached (both streams are past it) and spans the hole before `after`."""
+        t_end = self._t_end(j)
+        return (t_end - offset <= after and self._imu.last_t >= t_end
+                and self._mag.last_t >= t_end - self.config.mag_delay_s)
 
     def _make(self, t_end: float) -> ImuWindow | None:
         cfg = self.config

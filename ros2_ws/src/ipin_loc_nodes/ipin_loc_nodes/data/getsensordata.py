@@ -24,7 +24,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from ipin_loc_msgs_py.stamps import StampGuard, is_log_time
+from ipin_loc_msgs_py.stamps import MAX_STAMP_JUMP_S, StampGuard, is_log_time
 from ipin_loc_msgs_py.wifi_scan import FREQUENCY_LIMIT_MHZ, AccessPoint, WifiScan
 
 # Tags the pipeline uses, with the number of numeric fields after the tag that it reads.
@@ -42,10 +42,6 @@ MOTION_TAGS = ('ACCE', 'MAGN')
 # The longest line read: real lines have a few hundred characters; a BLUE line of megabytes
 # is skipped ('line too long') without being held.
 MAX_LINE_CHARS = 64 * 1024
-# A stamp this far (s) ahead of the log's clock is held until the next line says whether the
-# log jumped or the stamp is a glitch; one this far behind is out of order. Real logs: lines
-# are in stamp order within a third of a second.
-MAX_STAMP_JUMP_S = 60.0
 # Lines parsed between two drains of the whole-file parser: its rows become arrays (~8 bytes
 # a value, not a Python float in a list).
 DRAIN_EVERY = 20_000
