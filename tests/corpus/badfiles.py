@@ -14,6 +14,7 @@ Nothing here is committed: the files are written into a test's temporary folder.
 from __future__ import annotations
 
 import json
+import os
 import random
 import shutil
 from collections.abc import Iterable
@@ -241,7 +242,7 @@ def bad_bundles(folder: Path, good: Path) -> dict[str, Path]:
     path = copy('entry_outside')
     m = manifest(path)
     m['components']['pdr']['file'] = str(Path(good).resolve() / 'pdr.pt')  # absolute
-    m['components']['paths']['arrays'] = '../' + Path(good).name + '/paths.npz'
+    m['components']['paths']['arrays'] = os.path.relpath(Path(good) / 'paths.npz', path)
     rewrite(path, json.dumps(m))
     path = copy('entry_not_object')
     m = manifest(path)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from hostile import both, deep, json_objects, json_texts, number_texts
+from fuzz.hostile import both, deep, json_objects, json_texts, number_texts
 from hypothesis import strategies as st
 
 from ipin_loc_msgs_py import MessageError, WifiScan

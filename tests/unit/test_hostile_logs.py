@@ -197,3 +197,25 @@ def test_atomic_directory_swaps_or_keeps_the_old_one(tmp_path):
         (new / 'other.json').write_text('{}')
     assert [p.name for p in out.iterdir()] == ['other.json']  # nothing old left beside it
     assert sorted(p.name for p in tmp_path.iterdir()) == ['bundle']
+
+
+def test_an_interrupted_save_bundle_leaves_the_old_bundle(tmp_path, monkeypatch):
+    import torch
+
+    from ipin_loc_nodes.data import model_bundle
+    from ipin_loc_nodes.data.model_bundle import Component, load_bundle, save_bundle
+
+    manifest = {'frame': {'lat0': 49.0, 'lon0': 11.0}}
+    old = {'knn': Component({'w': torch.zeros(2)}, {'v': 1}, arrays=True)}
+    out = save_bundle(tmp_path / 'model', manifest, old)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def fail(*args, **kwargs):
+        raise KeyboardInterrupt  # Ctrl-C in the middle of `ipin-loc train`
+    monkeypatch.setattr(model_bundle.np, 'savez', fail)
+    with pytest.raises(KeyboardInterrupt):
+        save_bundle(out, manifest, {'knn': Component({'w': torch.ones(3)}, {'v': 2},
+                                                     arrays=True)})
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # main: new .pt, old rest
+    assert load_bundle(out).component('knn').meta == {'v': 1}
+    assert [p.name for p in tmp_path.iterdir()] == ['model']

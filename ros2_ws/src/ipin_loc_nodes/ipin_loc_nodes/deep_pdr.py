@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32
 
@@ -27,6 +26,7 @@ from ipin_loc_nodes.core.pdr.heading import HeadingConfig
 from ipin_loc_nodes.core.windows import N_CHANNELS
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     StartupError,
     declare,
     declare_config,
@@ -41,7 +41,7 @@ from ipin_loc_nodes.node_common import (
 from ipin_loc_nodes.stream_end import StreamEnd
 
 
-class DeepPdr(Node):
+class DeepPdr(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('deep_pdr', **node_options)
         model = load_model(self)

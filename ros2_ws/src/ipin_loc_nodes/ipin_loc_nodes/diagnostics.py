@@ -127,7 +127,8 @@ class NodeDiagnostics:
         try:
             self._pub.publish(msg)  # KEEP_LAST: never blocks, but never raise out of a timer
         except (RuntimeError, OSError) as exc:
-            self.publish_failed(topics.DIAGNOSTICS, str(exc))
+            if self._node.context.ok():  # else shutting down: nobody to tell
+                self.publish_failed(topics.DIAGNOSTICS, str(exc))
 
 
 def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 
-from rclpy.node import Node
 from sensor_msgs.msg import Image, Imu, MagneticField
 
 from ipin_loc_msgs_py import MessageError, topics
@@ -21,6 +20,7 @@ from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.windows import WindowBuffer, WindowConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     declare,
     declare_config,
     declare_qos,
@@ -37,7 +37,7 @@ WINDOW_BOUNDS = {'rate_hz': POSITIVE, 'window_s': POSITIVE, 'stride_s': POSITIVE
                  'max_gap_s': POSITIVE, 'mag_delay_s': (0.0, math.inf)}
 
 
-class ImuWindower(Node):
+class ImuWindower(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('imu_windower', **node_options)
         model = load_model(self, required=False)

@@ -26,7 +26,6 @@ import math
 
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Header, String
 
@@ -41,6 +40,7 @@ from ipin_loc_nodes.core.fusion.filter import OutsideModelError, PoseFilter
 from ipin_loc_nodes.core.fusion.reorder import SCAN, ReorderBuffer
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     StartupError,
     declare,
     declare_config,
@@ -65,7 +65,7 @@ FUSION_BOUNDS = {name: NON_NEGATIVE for name in (
 FUSION_BOUNDS['gate_probability'] = (0.0, 1.0)
 
 
-class KalmanFusion(Node):
+class KalmanFusion(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('kalman_fusion', **node_options)
         model = load_model(self)
@@ -87,6 +87,7 @@ class KalmanFusion(Node):
                                      'Child frame of the map -> odom transform (/map_to_odom).')
         self.frame = model.frame
         self.make_paths = model.path_projector  # the path constraint's paths
+        self.make_paths()  # read now: a damaged file stops the start, not the first pose
         pdr = declare(self, 'pdr', model.default_pdr,
                       "Which PDR feeds /pdr/pose ('deep' or 'weinberg', as deep_pdr's `pdr`): "
                       "picks the heading map; default the model's.")

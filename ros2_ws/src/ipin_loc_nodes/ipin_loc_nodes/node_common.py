@@ -6,7 +6,10 @@ where one applies; the QoS mode is the read-only `qos` parameter (`declare_qos`)
 publisher is a `GuardedPublisher`, whose publish never raises out of a callback; the model
 bundle is resolved once (`load_model`), every message is counted
 (`diagnostics.NodeDiagnostics`), and start-up failures end the process with one clear line
-and a non-zero exit status instead of a traceback.
+and a non-zero exit status instead of a traceback. Every node is a `GuardedNode`: an
+exception in one of its callbacks (a message no decoder foresaw) is counted and logged as a
+drop and the node goes on; while the context shuts down (the end of a run, SIGINT, SIGTERM),
+what fails because of it is not reported at all, so a stop never logs FATAL or a traceback.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import os
 import sys
 import typing
 from collections.abc import Mapping
@@ -46,6 +50,48 @@ from ipin_loc_nodes.diagnostics import NodeDiagnostics
 
 class StartupError(RuntimeError):
     """A node cannot start (missing or invalid model / parameter file): one line for the user."""
+
+
+class GuardedNode(Node):
+    """A Node whose subscription and timer callbacks never end the process.
+
+    An exception out of a callback is counted on /diagnostics ('callback_error', when the
+    node has its NodeDiagnostics as `diag`; else logged, at most once per WARN period) and
+    the node serves the next message. One raised because the context is shutting down (a
+    publisher whose context is gone under a timer) is the end of the node, not an error: it
+    is dropped without a word, as a KeyboardInterrupt then is (the spin loop ends on the
+    context)."""
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        return super().create_subscription(msg_type, topic, self._guard(callback, topic),
+                                           qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        guarded = self._guard(callback, 'timer')
+        return super().create_timer(timer_period_sec, lambda: guarded(None), *args, **kwargs)
+
+    def _guard(self, callback, what: str):
+        def guarded(msg) -> None:
+            try:
+                callback() if msg is None else callback(msg)
+            except KeyboardInterrupt:
+                if self.context.ok():
+                    raise
+            except Exception as exc:
+                if self.context.ok():
+                    self._callback_failed(what, exc)
+        return guarded
+
+    def _callback_failed(self, what: str, exc: Exception) -> None:
+        if os.environ.get('IPIN_LOC_DEBUG'):
+            raise exc
+        detail = f'{what}: {type(exc).__name__}: {str(exc)[:200]}'
+        diag = getattr(self, 'diag', None)
+        if diag is not None:
+            diag.drop('callback_error', detail)
+        else:
+            self.get_logger().error(f'callback failed ({detail}); going on',
+                                    throttle_duration_sec=5.0)
 
 
 def relative(topic: str) -> str:
@@ -171,6 +217,7 @@ class GuardedPublisher:
 
     def __init__(self, node: Node, msg_type, topic: str, qos_profile, diag: NodeDiagnostics,
                  retries: int = 0, watch: bool = False) -> None:
+        self.context = node.context
         self.topic = topic
         self.retries = retries
         self.diag = diag
@@ -187,6 +234,8 @@ class GuardedPublisher:
             try:
                 self.publisher.publish(msg)
             except (RuntimeError, OSError) as exc:  # rclpy's RCLError is a RuntimeError
+                if not self.context.ok():
+                    return False  # shutting down: nothing to report, nobody to tell
                 error = exc
                 continue
             self.diag.sent(self.topic)
@@ -246,11 +295,18 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         return 2
     node = None
     try:
-        node = node_cls()
+        try:
+            node = node_cls()
+        except (KeyboardInterrupt, ExternalShutdownException, StartupError, BundleError):
+            raise
+        except Exception as exc:  # a bug, or a bundle no check foresaw: one line
+            if os.environ.get('IPIN_LOC_DEBUG'):
+                raise
+            raise StartupError(f'{type(exc).__name__}: {exc}') from None
         executor = make_executor(node)
         node.get_logger().info('ready')  # start-up (imports, model) is done
         spin(executor)
-    except StartupError as exc:
+    except (StartupError, BundleError) as exc:  # a component read on first use: BundleError
         print(f'{_node_name(node_cls)}: cannot start: {exc}', file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -302,6 +358,9 @@ def spin(executor) -> None:
             executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
     except ExternalShutdownException:
         pass
+    except KeyboardInterrupt:
+        if executor.context.ok():
+            raise
     except Exception:
         if executor.context.ok():  # a real error, not the shutdown
             raise

@@ -15,7 +15,6 @@ from collections import deque
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import NavSatFix
 
 from ipin_loc_msgs_py import MessageError, topics
@@ -23,6 +22,7 @@ from ipin_loc_msgs_py import MessageError, topics
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     declare,
     declare_qos,
     declare_stale_after,
@@ -34,7 +34,7 @@ from ipin_loc_nodes.node_common import (
 from ipin_loc_nodes.stream_end import StreamEnd
 
 
-class Projection(Node):
+class Projection(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('projection', **node_options)
         model = load_model(self)

@@ -38,6 +38,7 @@ class StreamEnd:
         self.auto = auto
         self.on_progress = on_progress
         self.finished = False
+        self._context = node.context
         self._pub = node.create_publisher(String, _relative(topics.STREAM_MARKS), qos.MARKS)
         node.create_subscription(String, _relative(topics.STREAM_MARKS), self._on_mark,
                                  qos.MARKS)
@@ -76,5 +77,10 @@ class StreamEnd:
             return
         self.finished = True
         counts = {t: self.diag.published.get(t, 0) for t in self.outputs}
-        self._pub.publish(String(data=StreamMark.ended(counts).to_json()))
+        try:
+            self._pub.publish(String(data=StreamMark.ended(counts).to_json()))
+        except (RuntimeError, OSError) as exc:  # RCLError: the context went down under us
+            if self._context.ok():
+                self.diag.publish_failed(topics.STREAM_MARKS, str(exc))
+            return
         self.diag.publish()

@@ -10,7 +10,6 @@ probability (ipin_loc_msgs_py.pose_layout). Malformed scans are dropped and coun
 from __future__ import annotations
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.node import Node
 from std_msgs.msg import Header, String
 
 from ipin_loc_msgs_py import MessageError, topics
@@ -19,6 +18,7 @@ from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     declare,
     declare_config,
     declare_qos,
@@ -30,7 +30,7 @@ from ipin_loc_nodes.node_common import (
 )
 
 
-class WifiLocator(Node):
+class WifiLocator(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('wifi_locator', **node_options)
         model = load_model(self)

@@ -54,7 +54,7 @@ class Model:
                        fusion=fusion_config(manifest.get('fusion', {})),
                        integrator_cov_growth=float(manifest.get('pdr_integrator', {}).get(
                            'cov_growth', DEFAULT_INTEGRATOR_COV_GROWTH)))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise BundleError(f'{bundle.path / MANIFEST}: invalid settings: {exc}') from None
 
     @classmethod
@@ -142,9 +142,11 @@ class Model:
         comp = self.bundle.component(name)
         try:
             return build(comp)
-        except (ValueError, RuntimeError, KeyError, TypeError) as exc:
+        except (ValueError, RuntimeError, KeyError, TypeError, AttributeError,
+                IndexError) as exc:  # a manifest entry of the wrong shape, bad weights
             file = self.bundle.manifest['components'][name].get('file', MANIFEST)
-            raise BundleError(f'{self.path / file}: {exc}') from None
+            raise BundleError(f'{self.path / file}: {" ".join(str(exc).split())[:200]}') \
+                from None
 
 
 def _arrays(component) -> dict:

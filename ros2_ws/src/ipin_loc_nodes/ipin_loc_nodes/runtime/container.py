@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 import rclpy
@@ -24,6 +25,7 @@ from rclpy.parameter import Parameter
 
 from ipin_loc_msgs_py.topics import NODES
 
+from ipin_loc_nodes.data.model_bundle import BundleError
 from ipin_loc_nodes.node_common import StartupError, new_executor, spin
 
 
@@ -52,10 +54,16 @@ def build(model_dir: str, namespaces: list[str], overrides: dict[str, list[Param
             try:
                 nodes.append(_class_of(name)(namespace=namespace, parameter_overrides=params,
                                              context=context))
-            except StartupError as exc:
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as exc:  # StartupError, BundleError, or one no check foresaw
                 for node in nodes:
                     node.destroy_node()
-                raise StartupError(f'{name}: {exc}') from None
+                if os.environ.get('IPIN_LOC_DEBUG'):
+                    raise
+                reason = exc if isinstance(exc, (StartupError, BundleError)) else \
+                    f'{type(exc).__name__}: {exc}'
+                raise StartupError(f'{name}: {reason}') from None
     return nodes
 
 
