@@ -55,6 +55,27 @@ class McapFormatError(ValueError):
     """A file that is not a readable rosbag2-style MCAP, or a type whose definition is missing."""
 
 
+# The message packages a bag may name (those ipin-loc publishes and records, and what they
+# are built of): a schema name decides nothing else. Importing `pkg.msg` for any name a file
+# gives would run that module's import-time code (a schema 'this/msg/X' printed the Zen of
+# Python).
+MESSAGE_PACKAGES = ('builtin_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs',
+                    'nav_msgs', 'diagnostic_msgs', 'rosgraph_msgs', 'tf2_msgs')
+_TYPE_NAME = re.compile(r'[a-z][a-z0-9_]*/msg/[A-Z][A-Za-z0-9]*')
+
+
+def check_message_type(msgtype: str) -> str:
+    """The full name of a message type a bag may carry; McapFormatError (one line) for a name
+    that is malformed or outside MESSAGE_PACKAGES."""
+    full = full_type_name(msgtype)
+    if not _TYPE_NAME.fullmatch(full):
+        raise McapFormatError(f'invalid message type name {msgtype[:80]!r}')
+    if full.split('/')[0] not in MESSAGE_PACKAGES:
+        raise McapFormatError(f'message type {full} is not one ipin-loc plays (packages: '
+                              f'{", ".join(MESSAGE_PACKAGES)})')
+    return full
+
+
 # ---------------------------------------------------------------- message definitions
 
 
@@ -66,7 +87,9 @@ def share_dirs() -> list[Path]:
 
 
 def _split_type(msgtype: str) -> tuple[str, str, str]:
-    parts = msgtype.split('/')
+    parts = str(msgtype).split('/')
+    if not all(re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', p) for p in parts):
+        raise McapFormatError(f'invalid message type name {str(msgtype)[:80]!r}')
     if len(parts) == 2:
         return parts[0], 'msg', parts[1]
     if len(parts) == 3:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 import threading
 import time
@@ -40,7 +41,11 @@ from ipin_loc_msgs_py import topics as topic_names
 from ipin_loc_msgs_py.qos import MARKS
 from ipin_loc_msgs_py.stream_marks import StreamMark
 
-from ipin_loc_nodes.bag.format import McapFormatError, offers_transient_local
+from ipin_loc_nodes.bag.format import (
+    McapFormatError,
+    check_message_type,
+    offers_transient_local,
+)
 from ipin_loc_nodes.bag.reader import BagSummary, iter_raw_messages, read_summary
 
 DEFAULT_WAIT_S = 1.0  # without --wait-for-subscribers: wait this long for any subscriber
@@ -48,6 +53,8 @@ SETTLE_S = 0.1  # after matching: let the subscriber side finish matching too
 RETRY_STALL_S = 60.0  # give up when one message cannot be published for this long
 PROGRESS_TTY_S = 0.2
 PROGRESS_LOG_S = 5.0
+MAX_CLOCK_HZ = 1000.0  # /clock ticks per log second (a tick of 1 ms)
+MAX_SECONDS = 2.0**31  # --start, --duration: what a stamp can carry
 
 
 class PlayError(RuntimeError):
@@ -106,17 +113,35 @@ class PlayStats:
 
 
 def message_class(msgtype: str):
-    """'pkg/msg/Type' -> the rclpy message class, imported from `pkg.msg`."""
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        parts.insert(1, 'msg')
-    if len(parts) != 3:
-        raise PlayError(f'invalid message type {msgtype!r}')
+    """'pkg/msg/Type' -> the rclpy message class, imported from `pkg.msg`, for a package of
+    format.MESSAGE_PACKAGES only (a schema name never picks what is imported)."""
     try:
-        return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
+        package, namespace, name = check_message_type(msgtype).split('/')
+    except McapFormatError as exc:
+        raise PlayError(str(exc)) from None
+    try:
+        cls = getattr(importlib.import_module(f'{package}.{namespace}'), name)
     except (ImportError, AttributeError):
         raise PlayError(f'message type {msgtype} is not installed (cannot import '
-                        f'{parts[0]}.{parts[1]}.{parts[2]})') from None
+                        f'{package}.{namespace}.{name})') from None
+    if not hasattr(cls, 'get_fields_and_field_types'):
+        raise PlayError(f'{msgtype} is not a message type')
+    return cls
+
+
+def check_options(options: PlayOptions) -> None:
+    """PlayError (one line) for options no replay can follow (they would divide by zero,
+    wait forever or overflow)."""
+    if not options.max_speed and not (math.isfinite(options.rate) and options.rate > 0):
+        raise PlayError(f'--rate must be a number > 0, got {options.rate}')
+    if not (math.isfinite(options.clock_hz) and 0 <= options.clock_hz <= MAX_CLOCK_HZ):
+        raise PlayError(f'--clock-hz must be between 0 and {MAX_CLOCK_HZ:g}, got '
+                        f'{options.clock_hz}')
+    for name, value in (('--start', options.start), ('--duration', options.duration),
+                        ('--wait-timeout', options.wait_timeout),
+                        ('ack timeout', options.ack_timeout)):
+        if value is not None and not (math.isfinite(value) and 0 <= value <= MAX_SECONDS):
+            raise PlayError(f'{name} must be between 0 and {MAX_SECONDS:g} s, got {value}')
 
 
 class _Progress:
@@ -222,12 +247,13 @@ def play(path: str | Path, options: PlayOptions = PlayOptions(), node=None, cont
     Returns when every message is published and acknowledged by every matched subscriber
     (or `stop` is set). Raises PlayError for a bad file, option or missing subscriber.
     """
-    if options.rate <= 0 and not options.max_speed:
-        raise PlayError(f'--rate must be > 0, got {options.rate}')
+    check_options(options)
     try:
         summary = read_summary(path)
-    except (OSError, McapFormatError) as exc:
-        raise PlayError(f'{path}: {exc}') from None
+    except OSError as exc:
+        raise PlayError(f'{path}: {exc.strerror or exc}') from None
+    except McapFormatError as exc:
+        raise PlayError(str(exc) if str(path) in str(exc) else f'{path}: {exc}') from None
     selected = [t for t in summary.topics if not options.topics or t in options.topics]
     unknown = [t for t in options.topics if t not in summary.topics]
     if unknown:
@@ -258,12 +284,17 @@ def play(path: str | Path, options: PlayOptions = PlayOptions(), node=None, cont
                 Clock, ns + topic_names.CLOCK,
                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
             clock_msg = Clock()
-        if topic_names.STREAM_MARKS not in summary.topics:
-            marks = _Marks(node.create_publisher(String, ns + topic_names.STREAM_MARKS, MARKS),
-                           path, summary, options, selected)
-        return _play_loop(path, summary, options, publishers, clock_pub,
-                          clock_msg if clock_pub else None, stop, progress_stream, node.context,
-                          marks)
+        try:
+            if topic_names.STREAM_MARKS not in summary.topics:
+                marks = _Marks(node.create_publisher(String, ns + topic_names.STREAM_MARKS,
+                                                     MARKS), path, summary, options, selected)
+            stats = _play_loop(path, summary, options, publishers, clock_pub,
+                               clock_msg if clock_pub else None, stop, progress_stream,
+                               node.context, marks)
+        except McapFormatError as exc:  # damage past the summary, found while reading
+            raise PlayError(str(exc)) from None
+        _check_complete(path, summary, options, selected, stats)
+        return stats
     finally:
         for pub in publishers.values():
             node.destroy_publisher(pub)
@@ -273,6 +304,17 @@ def play(path: str | Path, options: PlayOptions = PlayOptions(), node=None, cont
             node.destroy_node()
         if own_context is not None:
             own_context.try_shutdown()
+
+
+def _check_complete(path, summary: BagSummary, options: PlayOptions, selected: list[str],
+                    stats: PlayStats) -> None:
+    """A whole bag played must be every message its summary counts (a file that lies about
+    itself would otherwise 'play' nothing and succeed)."""
+    if stats.interrupted or options.start or options.duration is not None:
+        return
+    want = sum(summary.topics[t].message_count for t in selected)
+    if stats.messages != want:
+        raise PlayError(f'{path}: played {stats.messages} messages, its summary counts {want}')
 
 
 class _Marks:

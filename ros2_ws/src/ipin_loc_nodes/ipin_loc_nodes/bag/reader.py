@@ -3,10 +3,15 @@ messages in log-time order.
 
 A directory is read through `rosbags` (a metadata.yaml and its files: split bags, .mcap or
 .db3). Pure Python: no rclpy, no project code but `bag.format` (the player imports it).
+A damaged file (cut short, flipped bits, a bad chunk), a channel whose type is not one of
+format.MESSAGE_PACKAGES, or a bag directory whose metadata.yaml disagrees with its files is a
+McapFormatError (one line naming the file), whether it shows in the summary or in the middle
+of the messages.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +25,7 @@ from ipin_loc_nodes.bag.format import (
     MESSAGE_ENCODING,
     PROFILE,
     McapFormatError,
-    full_type_name,
+    check_message_type,
     parse_qos_profiles,
 )
 
@@ -56,12 +61,28 @@ def _open_reader(stream: BinaryIO, path: str | Path):
     return reader
 
 
+@contextlib.contextmanager
+def _damage_is_format_error(path: str | Path) -> Iterator[None]:
+    """Whatever a damaged file makes the mcap or rosbags readers raise (struct.error,
+    RecordLengthLimitExceeded, ZstdError, EndOfFile, KeyError...) -> McapFormatError."""
+    try:
+        yield
+    except (McapFormatError, OSError):
+        raise
+    except Exception as exc:
+        reason = ' '.join(str(exc).split())[:160]
+        raise McapFormatError(f'{path}: damaged ({type(exc).__name__}: {reason})') from None
+
+
 def _open_bag_dir(path: str | Path) -> Rosbag2Reader:
     try:
         reader = Rosbag2Reader(Path(path))
         reader.open()
     except ReaderError as exc:
         raise McapFormatError(f'{path}: not a readable rosbag2 bag directory ({exc})') from None
+    except Exception as exc:  # a metadata.yaml of the wrong shape
+        raise McapFormatError(f'{path}: not a readable rosbag2 bag directory '
+                              f'({type(exc).__name__}: {exc})') from None
     return reader
 
 
@@ -76,18 +97,43 @@ def _bag_dir_summary(path: str | Path) -> BagSummary:
     reader = _open_bag_dir(path)
     try:
         topics = {}
-        for conn in reader.connections:
-            if conn.ext.serialization_format != MESSAGE_ENCODING:
-                raise McapFormatError(f'{path}: topic {conn.topic} is not ROS 2 CDR')
-            topics[conn.topic] = TopicInfo(
-                topic=conn.topic, msgtype=full_type_name(conn.msgtype),
-                qos_profiles=[_qos_dict(q) for q in conn.ext.offered_qos_profiles],
-                message_count=conn.msgcount, channel_id=conn.id)
+        with _damage_is_format_error(path):
+            for conn in reader.connections:
+                if conn.ext.serialization_format != MESSAGE_ENCODING:
+                    raise McapFormatError(f'{path}: topic {conn.topic} is not ROS 2 CDR')
+                topics[conn.topic] = TopicInfo(
+                    topic=conn.topic, msgtype=_checked_type(path, conn.topic, conn.msgtype),
+                    qos_profiles=[_qos_dict(q) for q in conn.ext.offered_qos_profiles],
+                    message_count=conn.msgcount, channel_id=conn.id)
+            # metadata.yaml says what the files hold; it may lie (counts of 0: nothing would
+            # play, and the player would say it played everything). The files decide.
+            counts = dict.fromkeys(topics, 0)
+            first = last = None
+            for conn, log_ns, _ in reader.messages():
+                counts[conn.topic] += 1
+                first = log_ns if first is None else min(first, log_ns)
+                last = log_ns if last is None else max(last, log_ns)
+        said = {t: info.message_count for t, info in topics.items()}
+        if said != counts:
+            raise McapFormatError(f'{path}: metadata.yaml says {sum(said.values())} messages '
+                                  f'but its files hold {sum(counts.values())}: it does not '
+                                  'describe them')
         end_ns = max(reader.start_time, reader.end_time - 1)  # rosbags: after the last message
+        if counts and first is not None and (first < reader.start_time or last > end_ns):
+            raise McapFormatError(f'{path}: metadata.yaml gives the time range '
+                                  f'{reader.start_time}..{end_ns} ns, its messages span '
+                                  f'{first}..{last}')
         return BagSummary(topics=topics, start_ns=reader.start_time, end_ns=end_ns,
                           message_count=reader.message_count, metadata={})
     finally:
         reader.close()
+
+
+def _checked_type(path, topic: str, msgtype: str) -> str:
+    try:
+        return check_message_type(msgtype)
+    except McapFormatError as exc:
+        raise McapFormatError(f'{path}: topic {topic}: {exc}') from None
 
 
 def read_summary(path: str | Path) -> BagSummary:
@@ -95,7 +141,7 @@ def read_summary(path: str | Path) -> BagSummary:
     a directory: from its rosbag2 metadata."""
     if Path(path).is_dir():
         return _bag_dir_summary(path)
-    with open(path, 'rb') as stream:
+    with open(path, 'rb') as stream, _damage_is_format_error(path):
         reader = _open_reader(stream, path)
         summary = reader.get_summary()
         if summary is None or summary.statistics is None:
@@ -106,7 +152,7 @@ def read_summary(path: str | Path) -> BagSummary:
             if schema is None or channel.message_encoding != MESSAGE_ENCODING:
                 raise McapFormatError(f'{path}: channel {channel.topic} is not ROS 2 CDR')
             topics[channel.topic] = TopicInfo(
-                topic=channel.topic, msgtype=full_type_name(schema.name),
+                topic=channel.topic, msgtype=_checked_type(path, channel.topic, schema.name),
                 qos_profiles=parse_qos_profiles(channel.metadata.get('offered_qos_profiles', '')),
                 message_count=summary.statistics.channel_message_counts.get(cid, 0),
                 channel_id=cid)
@@ -123,9 +169,10 @@ def iter_raw_messages(path: str | Path, topics: Iterable[str] | None = None,
     """(topic, log_time_ns, CDR bytes) in log-time order (file order for equal times),
     start inclusive, end exclusive. Streams chunk by chunk (a bag directory: file by file)."""
     if Path(path).is_dir():
-        yield from _iter_bag_dir(path, topics, start_ns, end_ns)
+        with _damage_is_format_error(path):
+            yield from _iter_bag_dir(path, topics, start_ns, end_ns)
         return
-    with open(path, 'rb') as stream:
+    with open(path, 'rb') as stream, _damage_is_format_error(path):
         reader = _open_reader(stream, path)
         for _schema, channel, message in reader.iter_messages(
                 topics=list(topics) if topics is not None else None, log_time_order=True,

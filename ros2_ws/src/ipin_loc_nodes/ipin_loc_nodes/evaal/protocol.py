@@ -3,7 +3,9 @@
 The state line is `trialts,rem,V,S,p,h,pts,pos`: seven numbers, then the position string, which
 may itself contain commas. For the smartphone tracks a position is `longitude,latitude,floor`
 (degrees, degrees, integer floor, 0 the ground floor); the same three fields separated by `;`
-are accepted wherever a position is read. Pure: no HTTP, no ROS.
+are accepted wherever a position is read. Every parser raises ProtocolError and nothing else
+(an inf floor, a number of 5000 digits); bodies split into lines at '\n' only, as logs do.
+Pure: no HTTP, no ROS.
 """
 
 from __future__ import annotations
@@ -11,11 +13,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ipin_loc_nodes.data.getsensordata import split_lines
+
 STATE_NUMBERS = ('trialts', 'rem', 'V', 'S', 'p', 'h', 'pts')
 ESTIMATES_HEADER = 'pts,c,h,s,pos'
 DEFAULT_HORIZON_S = 0.5
 NOT_STARTED_ONLINE = -1.0  # `rem` of a trial not started yet
 NOT_STARTED_OFFLINE = -2.0
+MAX_FLOOR = 1000  # |floor| of a position (a building's storeys)
 
 
 class ProtocolError(ValueError):
@@ -39,15 +44,15 @@ def parse_position(text: str) -> Position:
     """`lon,lat,floor` or `lon;lat;floor` -> Position; ProtocolError when malformed."""
     parts = [p.strip() for p in text.strip().replace(';', ',').split(',')]
     if len(parts) != 3:
-        raise ProtocolError(f'position {text!r}: want lon,lat,floor')
+        raise ProtocolError(f'position {text[:80]!r}: want lon,lat,floor')
     try:
         lon, lat, floor = float(parts[0]), float(parts[1]), float(parts[2])
     except ValueError:
-        raise ProtocolError(f'position {text!r}: non-numeric field') from None
+        raise ProtocolError(f'position {text[:80]!r}: non-numeric field') from None
     if not (math.isfinite(lon) and math.isfinite(lat) and abs(lat) <= 90 and abs(lon) <= 180):
-        raise ProtocolError(f'position {text!r}: longitude/latitude out of range')
-    if floor != int(floor):
-        raise ProtocolError(f'position {text!r}: floor must be an integer')
+        raise ProtocolError(f'position {text[:80]!r}: longitude/latitude out of range')
+    if not (math.isfinite(floor) and abs(floor) < MAX_FLOOR) or floor != int(floor):
+        raise ProtocolError(f'position {text[:80]!r}: floor must be an integer')
     return Position(lon, lat, int(floor))
 
 
@@ -90,7 +95,7 @@ class TrialState:
 
 def parse_state(text: str) -> TrialState:
     """The state line (the first non-empty line of a body) -> TrialState."""
-    line = next((ln.strip() for ln in text.splitlines() if ln.strip()), '')
+    line = next((ln.strip() for ln in split_lines(text) if ln.strip()), '')
     parts = line.split(',', len(STATE_NUMBERS))
     if len(parts) != len(STATE_NUMBERS) + 1:
         raise ProtocolError(f'state {line[:120]!r}: want {",".join(STATE_NUMBERS)},pos')
@@ -123,7 +128,7 @@ def estimate_line(pts: float, position: Position) -> str:
 def parse_estimates(text: str) -> list[tuple[float, float, float, float, str]]:
     """The body of GET estimates (header first) -> (pts, c, h, s, pos) rows."""
     rows = []
-    for line in text.splitlines():
+    for line in split_lines(text):
         line = line.strip()
         if not line or line == ESTIMATES_HEADER:
             continue

@@ -13,6 +13,12 @@ A GetSensorData log becomes a trial (`trial_from_log`): its lines from the first
 POSI lines removed, the first landmark as the initial position (`lon,lat,floor`), every body
 ASCII (other characters sent as '?'). Every estimate is recorded with its trial time, wall
 time, horizon and slack, the one sent with the finishing call (answered 405) too.
+
+No request can wedge it: a call's parameters are checked before the trial changes (a bad
+position or horizon is a 422 and the trial stays as it was), a body must have a valid
+Content-Length of at most MAX_BODY_BYTES (400, 411, 413 otherwise), a connection that sends
+nothing for READ_TIMEOUT_S is closed, and an error in a handler is a 500, never a silent
+hang-up.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
+from ipin_loc_nodes.data.getsensordata import split_lines
 from ipin_loc_nodes.evaal.protocol import (
     DEFAULT_HORIZON_S,
     ESTIMATES_HEADER,
@@ -43,6 +50,9 @@ from ipin_loc_nodes.evaal.protocol import (
 BASE_PATH = '/evaalapi/'
 CSV = 'text/csv'
 TEXT = 'text/plain'
+MAX_BODY_BYTES = 16 * 1024 * 1024  # estimates of a whole trial: ~50 bytes each
+READ_TIMEOUT_S = 30.0  # a client silent this long (a slow or stalled one) is dropped
+MAX_QUERY_FIELDS = 16
 
 
 @dataclass
@@ -122,6 +132,20 @@ class Trial:
             return 422, 'Trial is online, but offline parameter present'
         if self.state in ('finished', 'timeout'):
             return 405, self.state_line()
+        h = DEFAULT_HORIZON_S  # the parameters first: a bad one leaves the trial as it was
+        if 'horizon' in args:
+            try:
+                h = float(args['horizon'])
+            except ValueError:
+                return 422, f'Horizon value not a number: "{args["horizon"][:40]}"'
+            if not (h >= 0 and math.isfinite(h)):
+                return 422, f'Horizon negative or not finite: "{args["horizon"][:40]}"'
+        position = args.get('position')
+        if position is not None:
+            try:
+                parse_position(position)
+            except ProtocolError as exc:
+                return 422, f'Bad position -- request ignored: {exc}'
         c = self.clock()
         if self.state == 'nonstarted':
             if not self.stamps:
@@ -142,22 +166,8 @@ class Trial:
             label = args.get('label')
             if label is not None and label == self.label:
                 return 200, self.last_body  # a retry: the same data, nothing advances
-            h = DEFAULT_HORIZON_S
-            if 'horizon' in args:
-                try:
-                    h = float(args['horizon'])
-                except ValueError:
-                    return 422, f'Horizon value not a number: "{args["horizon"]}"'
-                if not (h >= 0 and math.isfinite(h)):
-                    return 422, f'Horizon negative or not finite: "{args["horizon"]}"'
-            position = args.get('position')
-            if position is not None:
-                try:
-                    parse_position(position)
-                except ProtocolError as exc:
-                    return 422, f'Bad position -- request ignored: {exc}'
-                if self.trialts > self.inits:  # the initial time has the initial position
-                    self.est.append(Estimate(self.trialts, c, h, s, position))
+            if position is not None and self.trialts > self.inits:  # the initial time has
+                self.est.append(Estimate(self.trialts, c, h, s, position))  # the initial one
         if state != 'running':
             self.s, self.state = s, state
             return 405, self.state_line()
@@ -205,7 +215,7 @@ class Trial:
         except UnicodeDecodeError:
             return 400, 'Estimates must be US-ASCII'
         bad, accepted, c = [], 0, self.clock()
-        for n, line in enumerate(text.splitlines(), start=1):
+        for n, line in enumerate(split_lines(text), start=1):
             if not line.strip():
                 continue
             pts, _, pos = line.partition(',')
@@ -235,21 +245,31 @@ def trial_from_log(path: str | Path, name: str | None = None, **config) -> Trial
     path = Path(path)
     text = path.read_bytes().decode('utf-8', errors='replace')
     text = text.encode('ascii', errors='replace').decode('ascii')
-    lines = [line.strip() for line in text.splitlines()]
-    first = next((ln for ln in lines if ln.startswith('POSI;')), None)
+    lines = [line.strip() for line in split_lines(text)]
+    first = next((p for ln in lines if ln.startswith('POSI;') and (p := _landmark(ln))), None)
     if first is None:
-        raise ValueError(f'{path}: no POSI line: no initial position to give')
-    f = first.split(';')
-    t0, lat, lon, floor = float(f[1]), float(f[3]), float(f[4]), int(float(f[5]))
+        raise ValueError(f'{path}: no valid POSI line: no initial position to give')
+    t0, position = first
     data = [ln for ln in lines if ln and not ln.startswith(('%', 'POSI;'))
             and (line_timestamp(ln) or -math.inf) >= t0]
-    inipos = Position(lon, lat, floor).to_text()
-    return TrialConfig(name=name or path.stem, lines=data, inipos=inipos, **config)
+    return TrialConfig(name=name or path.stem, lines=data, inipos=position.to_text(), **config)
+
+
+def _landmark(line: str) -> tuple[float, Position] | None:
+    """(t, position) of a POSI line (Ts, counter, lat, lon, floor, ...); None: malformed."""
+    f = line.split(';')
+    try:
+        t = float(f[1])
+        position = parse_position(f'{f[4]},{f[3]},{f[5]}')
+    except (IndexError, ValueError):  # ProtocolError is a ValueError
+        return None
+    return (t, position) if math.isfinite(t) else None
 
 
 class _Handler(BaseHTTPRequestHandler):
     server: EvaalServer
     protocol_version = 'HTTP/1.1'
+    timeout = READ_TIMEOUT_S  # StreamRequestHandler: the connection's socket timeout
 
     def log_message(self, *args) -> None:  # quiet: the tests and the CLI print their own
         pass
@@ -272,7 +292,8 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _route(self) -> tuple[Trial | None, str, dict[str, str]]:
         url = urlsplit(self.path)
-        args = {k: v[-1] for k, v in parse_qs(url.query, keep_blank_values=True).items()}
+        args = {k: v[-1] for k, v in parse_qs(url.query, keep_blank_values=True,
+                                               max_num_fields=MAX_QUERY_FIELDS).items()}
         rest = url.path[len(BASE_PATH):] if url.path.startswith(BASE_PATH) else None
         if rest is None or rest.count('/') != 1:
             return None, '', args
@@ -280,6 +301,27 @@ class _Handler(BaseHTTPRequestHandler):
         return self.server.trials.get(name), action, args
 
     def do_GET(self) -> None:
+        self._guarded(self._get)
+
+    def do_POST(self) -> None:
+        self._guarded(self._post)
+
+    def _guarded(self, handle) -> None:
+        """Every request gets an answer: a bad query is a 400, a handler's error a 500 (the
+        trial checks its parameters before it changes), a stalled or broken connection is
+        dropped."""
+        try:
+            handle()
+        except (TimeoutError, ConnectionError):
+            self.close_connection = True
+        except ValueError as exc:  # parse_qs: too many fields
+            self.close_connection = True
+            self._reply(400, f'Bad request: {str(exc)[:80]}', TEXT)
+        except Exception as exc:
+            self.close_connection = True
+            self._reply(500, f'Internal error: {type(exc).__name__}', TEXT)
+
+    def _get(self) -> None:
         trial, action, args = self._route()
         if trial is None:
             return self._reply(404, 'No such trial', TEXT)
@@ -305,15 +347,42 @@ class _Handler(BaseHTTPRequestHandler):
             return
         self._reply(code, body, CSV if code in (200, 405) else TEXT)
 
-    def do_POST(self) -> None:
-        trial, action, _ = self._route()
-        length = int(self.headers.get('Content-Length') or 0)
+    def _post(self) -> None:
+        length = self._content_length()
+        if length is None:
+            return
         body = self.rfile.read(length)
+        if len(body) < length:  # the client hung up before its body was all in
+            self.close_connection = True
+            return
+        trial, action, _ = self._route()
         if trial is None or action != 'estimates':
             return self._reply(404, 'No such trial or request', TEXT)
         with trial.lock:
+            self.server.requests += 1
+            number = self.server.requests
             code, text = trial.post_estimates(body, self.headers.get('Content-Type', ''))
+        if number in self.server.drop_replies:  # recorded, but the reply is lost
+            self.close_connection = True
+            return
         self._reply(code, text, TEXT)
+
+    def _content_length(self) -> int | None:
+        """The body's length, checked before a byte is read (None: refused and answered; the
+        connection is closed, since what follows cannot be trusted)."""
+        text = self.headers.get('Content-Length')
+        refusal = None
+        if text is None:
+            refusal = (411, 'Content-Length required')
+        elif not text.strip().isdigit():  # 'abc', '-1', '1.5', ''
+            refusal = (400, f'Bad Content-Length {text[:20]!r}')
+        elif len(text.strip()) > 15 or int(text) > MAX_BODY_BYTES:
+            refusal = (413, f'Body of {text.strip()[:20]} bytes, more than {MAX_BODY_BYTES}')
+        if refusal is None:
+            return int(text)
+        self.close_connection = True
+        self._reply(*refusal, TEXT)
+        return None
 
 
 class EvaalServer(ThreadingHTTPServer):
@@ -322,11 +391,14 @@ class EvaalServer(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
 
+    def handle_error(self, request, client_address) -> None:
+        """A connection that broke (reset, timed out): nothing to print, the next goes on."""
+
     def __init__(self, trials: Iterable[TrialConfig], host: str = '127.0.0.1',
                  port: int = 0, clock: Callable[[], float] = time.time) -> None:
         super().__init__((host, port), _Handler)
         self.trials = {t.name: Trial(t, clock) for t in trials}
-        self.requests = 0  # GET requests on a trial, counted from 1
+        self.requests = 0  # requests on a trial (GET and POST), counted from 1
         self.drop_replies: set[int] = set()  # tests: those requests' replies are never sent
         self.connections: set[socket.socket] = set()  # open (keep-alive) client connections
         self._thread: threading.Thread | None = None

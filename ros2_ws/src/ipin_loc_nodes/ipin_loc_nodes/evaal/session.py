@@ -47,6 +47,7 @@ from ipin_loc_nodes.core.fusion.filter import check_start_in_model_area
 from ipin_loc_nodes.core.types import MapPose
 from ipin_loc_nodes.core.windows import last_closed_window_end
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
+from ipin_loc_nodes.data.getsensordata import split_lines
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.evaal.causal import aligned_horizon, extrapolate, last_grid_time
 from ipin_loc_nodes.evaal.client import EvaalClient, EvaalError, Finished
@@ -170,7 +171,7 @@ class _Source:
 
 
 def _lines(body: str) -> list[str]:
-    return [line for line in body.splitlines() if line.strip()]
+    return [line for line in split_lines(body) if line.strip()]  # as a log file's lines
 
 
 def _first_stamp(lines: list[str]) -> float:
