@@ -103,20 +103,32 @@ def bad_logs(folder: Path) -> dict[str, Path]:
 NOT_LOCALIZABLE = ('posi_wifi_only',)
 
 
-def damaged_logs(folder: Path) -> dict[str, Path]:
-    """Usable walks with hostile lines in them: counted skips, nothing else lost."""
+def damaged_logs(folder: Path, base: list[str]) -> dict[str, Path]:
+    """A usable log (`base`, its lines) and the same with hostile lines spread through it
+    (after its first landmark): these are counted skips, so both give the same estimates."""
     folder = Path(folder)
-    walk = walk_lines()
-    n = len(walk)
-    hostile = [glitched(walk[n // 3], 1e12), glitched(walk[n // 2], 0.5),
-               'ACCE;' + '9' * 400 + ';1;2;3;4;3', 'WIFI;30.0;1;caf\u2028e\x1c\x85;aa:bb;2437;-60',
-               'WIFI;30.1;1;s;aa:bb;' + '9' * 5000 + ';-60', 'PRES;1e10;1;900;3',
-               'BLUE;30.2;' + 'ab;' * 40_000, 'ACCE;nan;1;2;3;4;3', '\x00\x00\x00']
+    start = next(i for i, line in enumerate(base) if line.startswith('POSI;')) + 1
+    n = len(base) - start
+    stamp = float(base[start + n // 5].split(';')[1])
+    walk = list(base)
+    ssid = 'caf\u2028e\x1c\x85'  # str.splitlines breaks a line at each of these
+    walk.insert(start + n // 5, f'WIFI;{stamp:.4f};1;{ssid};aa:bb:cc:dd:ee:ff;2437;-60')
+    hostile = [glitched(walk[start + n // 3], 1e12), glitched(walk[start + n // 2], 1e9),
+               glitched(walk[start + n // 2 + 7], 0.5),
+               'ACCE;' + '9' * 400 + ';1;2;3;4;3', 'WIFI;30.1;1;s;aa:bb;' + '9' * 5000 + ';-60',
+               'PRES;1e10;1;900;3', 'BLUE;30.2;' + 'ab;' * 40_000, 'ACCE;nan;1;2;3;4;3',
+               '\x00\x00\x00', 'POSI;1;1;95.0;16.5;0;100']
     lines = list(walk)
-    for k, line in enumerate(hostile):  # spread through the walk, after the first landmark
-        lines.insert(n // 4 + k * (n // 20), line)
-    return {'walk': write_log(folder / 'walk.txt', walk),
-            'hostile_walk': write_log(folder / 'hostile_walk.txt', lines)}
+    for k, line in enumerate(reversed(hostile)):
+        lines.insert(start + n // 4 + (len(hostile) - k) * (n // 40), line)
+    return {'walk': write_log(folder / 'walk.txt', walk, header=False),
+            'hostile_walk': write_log(folder / 'hostile_walk.txt', lines, header=False)}
+
+
+# The skips hostile_walk has beyond walk's, by reason.
+HOSTILE_WALK_SKIPS = {'stamp out of range': 2, 'glitched timestamp': 1,
+                      'non-monotonic timestamp': 1, 'non-finite field': 3, 'line too long': 1,
+                      'unknown tag': 1, 'value out of range': 1}
 
 
 # ----------------------------------------------------------------------------- MCAP
@@ -124,7 +136,7 @@ def damaged_logs(folder: Path) -> dict[str, Path]:
 
 def bad_mcaps(folder: Path, good: Path) -> dict[str, Path]:
     """Damaged copies of a good MCAP (and files that are none)."""
-    from mcap.writer import Writer
+    from mcap.writer import IndexType, Writer
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -155,7 +167,7 @@ def bad_mcaps(folder: Path, good: Path) -> dict[str, Path]:
         path = folder / f'{name}.mcap'
         with open(path, 'wb') as f:
             writer = Writer(f, use_summary_offsets=summary, use_statistics=summary,
-                            index_types=None if summary else 0)
+                            index_types=IndexType.ALL if summary else IndexType.NONE)
             writer.start(profile=profile, library='corpus')
             sid = writer.register_schema(name=schema, encoding='ros2msg', data=b'string data')
             cid = writer.register_channel(topic='/x', message_encoding=encoding, schema_id=sid)
@@ -168,6 +180,7 @@ def bad_mcaps(folder: Path, good: Path) -> dict[str, Path]:
     written('bad_type_name', 'ros2', '../../x')
     written('not_ros2_profile', 'x', 'std_msgs/msg/String')
     written('not_cdr', 'ros2', 'std_msgs/msg/String', encoding='json')
+    written('no_statistics', 'ros2', 'std_msgs/msg/String', summary=False)
     return out
 
 
@@ -275,3 +288,65 @@ def bad_bundles(folder: Path, good: Path) -> dict[str, Path]:
     arrays[key] = np.full_like(arrays[key], np.nan)
     np.savez(path / 'knn.npz', **arrays)
     return out
+
+
+# ----------------------------------------------------------------------------- HTTP
+
+
+class ScriptedServer:
+    """A hostile EvaalAPI server: `answer(handler)` writes every reply by hand."""
+
+    def __init__(self, answer) -> None:
+        import threading
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = 'HTTP/1.1'
+
+            def log_message(self, *args) -> None:
+                pass
+
+            def do_GET(self) -> None:
+                answer(self)
+
+            do_POST = do_GET
+
+        self.httpd = ThreadingHTTPServer(('127.0.0.1', 0), Handler)
+        self.httpd.daemon_threads = True
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    @property
+    def base_url(self) -> str:
+        return f'http://127.0.0.1:{self.httpd.server_address[1]}/evaalapi/'
+
+    def __enter__(self) -> ScriptedServer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def reply(handler, code: int, body: bytes, headers: dict | None = None) -> None:
+    handler.send_response(code)
+    for k, v in (headers or {'Content-Length': str(len(body))}).items():
+        handler.send_header(k, v)
+    handler.end_headers()
+    handler.wfile.write(body)
+
+
+NOT_STARTED = b'0.000,-1.000,3.000,15.000,0.000,0.000,0.000,'
+# Hostile answers to the first call of `ipin-loc evaal` (state), each a one-line error.
+HOSTILE_STATES = {
+    'inf_floor': lambda h: reply(h, 200, NOT_STARTED + b'16.55,38.19,inf'),
+    'nan_position': lambda h: reply(h, 200, NOT_STARTED + b'nan,38.19,0'),
+    'inf_number': lambda h: reply(h, 200, b'0.000,inf,3.000,15.000,0,0,0,16.55,38.19,0'),
+    'garbage': lambda h: reply(h, 200, bytes(range(256))),
+    'huge_number': lambda h: reply(h, 200, b'9' * 5000 + b',-1,3,15,0,0,0,16.55,38.19,0'),
+    'server_error': lambda h: reply(h, 500, b'Internal Server Error'),
+    'not_found': lambda h: reply(h, 404, b'No such trial'),
+    'too_fast': lambda h: reply(h, 423, b'Too fast'),
+    'redirect_loop': lambda h: reply(h, 302, b'', {'Location': h.path, 'Content-Length': '0'}),
+    'cut_short': lambda h: (reply(h, 200, b'5\r\nab', {'Transfer-Encoding': 'chunked'}),
+                            setattr(h, 'close_connection', True)),
+}

@@ -7,11 +7,10 @@ reply was lost is recorded once."""
 from __future__ import annotations
 
 import socket
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
+from corpus.badfiles import ScriptedServer, reply
 from fuzz.hostile import both, number_texts, separators
 from hypothesis import strategies as st
 
@@ -189,57 +188,17 @@ def test_fuzzed_requests_always_get_an_answer_long(server):
 # ----------------------------------------------------------------------------- the client
 
 
-class Scripted(ThreadingHTTPServer):
-    """A hostile server: `answer(handler)` writes each reply by hand."""
-
-    daemon_threads = True
-
-    def __init__(self, answer) -> None:
-        class Handler(BaseHTTPRequestHandler):
-            protocol_version = 'HTTP/1.1'
-
-            def log_message(self, *args) -> None:
-                pass
-
-            def do_GET(self) -> None:
-                answer(self)
-
-            do_POST = do_GET
-
-        super().__init__(('127.0.0.1', 0), Handler)
-        threading.Thread(target=self.serve_forever, daemon=True).start()
-
-    @property
-    def base_url(self) -> str:
-        return f'http://127.0.0.1:{self.server_address[1]}/evaalapi/'
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.shutdown()
-        self.server_close()
-
-
-def reply(handler, code: int, body: bytes, headers: dict | None = None) -> None:
-    handler.send_response(code)
-    for k, v in (headers or {'Content-Length': str(len(body))}).items():
-        handler.send_header(k, v)
-    handler.end_headers()
-    handler.wfile.write(body)
-
-
 def test_423_forever_is_one_error_not_a_hang(monkeypatch):
     monkeypatch.setattr(client_module, 'MAX_TOO_FAST', 5)
     monkeypatch.setattr(client_module, 'TOO_FAST_WAIT_S', 0.0)
-    with Scripted(lambda h: reply(h, 423, b'Too fast')) as srv:
+    with ScriptedServer(lambda h: reply(h, 423, b'Too fast')) as srv:
         with pytest.raises(EvaalError, match='still 423 .* after 5 waits'):
             EvaalClient(srv.base_url, 't').nextdata()
 
 
 def test_a_redirect_loop_is_one_error():
-    with Scripted(lambda h: reply(h, 302, b'', {'Location': h.path, 'Content-Length': '0'})) \
-            as srv:
+    loop = {'Location': '/evaalapi/t/state', 'Content-Length': '0'}
+    with ScriptedServer(lambda h: reply(h, 302, b'', loop)) as srv:
         with pytest.raises(EvaalError, match='TooManyRedirects'):
             EvaalClient(srv.base_url, 't').state()
 
@@ -251,7 +210,7 @@ def test_a_reply_cut_short_is_retried_then_one_error():
         calls.append(1)
         reply(h, 200, b'5\r\nabc', {'Transfer-Encoding': 'chunked'})  # and close mid-chunk
         h.close_connection = True
-    with Scripted(cut) as srv:
+    with ScriptedServer(cut) as srv:
         client = EvaalClient(srv.base_url, 't', retries=2, backoff_s=0.0)
         with pytest.raises(EvaalError, match='no answer after 3 tries .ChunkedEncodingError'):
             client.state()
@@ -263,7 +222,7 @@ def test_a_reply_cut_short_is_retried_then_one_error():
                                   'inf,-1.000,3.000,15.000,0,0,0,1,2,0',
                                   '9' * 5000 + ',1,1,1,1,1,1,1,2,3', 'garbage', ''])
 def test_a_state_line_with_inf_is_an_error_line(line):
-    with Scripted(lambda h: reply(h, 200, line.encode())) as srv:
+    with ScriptedServer(lambda h: reply(h, 200, line.encode())) as srv:
         try:
             state_ = EvaalClient(srv.base_url, 't').state()
         except EvaalError as exc:
@@ -275,7 +234,7 @@ def test_a_state_line_with_inf_is_an_error_line(line):
 
 def test_a_huge_answer_is_one_error(monkeypatch):
     monkeypatch.setattr(client_module, 'MAX_ANSWER_BYTES', 1 << 20)
-    with Scripted(lambda h: reply(h, 200, b'x' * (4 << 20))) as srv:
+    with ScriptedServer(lambda h: reply(h, 200, b'x' * (4 << 20))) as srv:
         with pytest.raises(EvaalError, match='answer of more than'):
             EvaalClient(srv.base_url, 't').nextdata_offline()
 
@@ -318,7 +277,7 @@ def _fuzz_client(which: int, monkeypatch) -> None:
         if code == 301:
             headers['Location'] = h.path
         reply(h, code, body, headers)
-    with Scripted(answer) as srv:
+    with ScriptedServer(answer) as srv:
         both(lambda a: _client_fails_in_one_line(srv, scripted, a), answers)[which]()
 
 

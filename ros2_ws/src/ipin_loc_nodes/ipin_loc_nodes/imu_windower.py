@@ -56,7 +56,7 @@ class ImuWindower(GuardedNode):
         self.frame_id = declare(self, 'frame_id', topics.PHONE_FRAME, 'Frame of the windows.')
         self.windower = WindowBuffer(self.config)
         self._last_t = {topics.IMU: -math.inf, topics.MAGNETIC_FIELD: -math.inf}
-        self._guards = {t: StampGuard(MAX_STAMP_JUMP_S) for t in self._last_t}
+        self._stamp_guards = {t: StampGuard(MAX_STAMP_JUMP_S) for t in self._last_t}
 
         self.diag = NodeDiagnostics(self, (topics.IMU, topics.MAGNETIC_FIELD), stale_after)
         self.diag.extra['skipped gaps'] = lambda: self.windower.skipped_gaps
@@ -95,7 +95,7 @@ class ImuWindower(GuardedNode):
         if t < self._last_t[topic]:
             self.diag.drop('out_of_order', f'{topic} stamp {t:.3f} < {self._last_t[topic]:.3f}')
             return []
-        passed, glitches = self._guards[topic].offer(t, (t, values))
+        passed, glitches = self._stamp_guards[topic].offer(t, (t, values))
         for glitch_t, _ in glitches:
             self.diag.drop('glitched_stamp', f'{topic} stamp {glitch_t:.3f}: more than '
                            f'{MAX_STAMP_JUMP_S:g} s ahead of the samples around it')

@@ -63,14 +63,14 @@ class GuardedNode(Node):
     context)."""
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
-        return super().create_subscription(msg_type, topic, self._guard(callback, topic),
-                                           qos_profile, **kwargs)
+        guarded = self._guarded_callback(callback, topic)
+        return super().create_subscription(msg_type, topic, guarded, qos_profile, **kwargs)
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):
-        guarded = self._guard(callback, 'timer')
+        guarded = self._guarded_callback(callback, 'timer')
         return super().create_timer(timer_period_sec, lambda: guarded(None), *args, **kwargs)
 
-    def _guard(self, callback, what: str):
+    def _guarded_callback(self, callback, what: str):
         def guarded(msg) -> None:
             try:
                 callback() if msg is None else callback(msg)

@@ -321,8 +321,9 @@ def datum_from_model(model_dir: str | Path) -> LocalFrame:
         return LocalFrame.from_dict(json.loads(manifest.read_text())['frame'])
     except OSError as exc:
         raise ConvertError(f'{manifest}: cannot read model manifest: {exc.strerror}') from None
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ConvertError(f'{manifest}: no valid "frame" in manifest ({exc!r})') from None
+    except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+        raise ConvertError(f'{manifest}: no valid "frame" in manifest '
+                           f'({type(exc).__name__}: {str(exc)[:120]})') from None
 
 
 def parse_datum(text: str) -> LocalFrame:

@@ -30,6 +30,10 @@ def run(args: argparse.Namespace) -> int:
     logs = []
     for path in args.logs:
         logs += sorted(path.glob('*.txt')) if path.is_dir() else [path]
+    if not logs:  # a folder without logs: nothing to serve, forever
+        print(f'ipin-loc evaal-server: no .txt logfile in {", ".join(map(str, args.logs))}',
+              file=sys.stderr)
+        return 1
     try:
         trials = trials_from_folder(logs, V=args.V, S=args.S, reloadable=not args.scoring)
         server = EvaalServer(trials, args.host, args.port)
