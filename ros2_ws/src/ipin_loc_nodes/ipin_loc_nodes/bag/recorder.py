@@ -8,6 +8,8 @@ its definition). Messages are kept as the CDR bytes that arrived (subscriptions 
 log_time is the message's header stamp, so the file lines up in log time with the sensor MCAP
 it came from (a /diagnostics message, stamped by the wall clock, gets the latest log time
 recorded before it), and publish_time is the wall-clock receive time, as rosbag2 would write it.
+The file is written under a temporary name and renamed into place by close(): a run that dies
+leaves no torn recording (and an older one untouched).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from ipin_loc_msgs_py import qos, topics
 
 from ipin_loc_nodes.bag.format import qos_profile_dict, typestore_for
 from ipin_loc_nodes.bag.writer import Ros2McapWriter
+from ipin_loc_nodes.data.files import AtomicFile
 
 POSE_TYPE = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
@@ -85,9 +88,8 @@ class PoseRecorder:
                  pose_topics: tuple[str, ...] = topics.POSE_TOPICS,
                  other_topics: dict[str, str] | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(self.path, 'wb')
-        self._writer = Ros2McapWriter(self._stream)
+        self._file = AtomicFile(self.path)
+        self._writer = Ros2McapWriter(self._file.stream)
         self._lock = threading.Lock()
         self._closed = False
         self._subs = []
@@ -133,5 +135,9 @@ class PoseRecorder:
             self._closed = True
             for sub in self._subs:
                 self._node.destroy_subscription(sub)
-            self._writer.finish()
-            self._stream.close()
+            try:
+                self._writer.finish()
+            except BaseException:
+                self._file.discard()
+                raise
+            self._file.commit()
