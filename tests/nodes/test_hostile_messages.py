@@ -44,6 +44,7 @@ def test_hostile_messages_are_counted_drops(ros_env, tiny_bundle):
                          qos_mode=qos.REPLAY)
     try:
         harness.watch_diagnostics()
+        harness.collect(PoseWithCovarianceStamped, topics.PROJECTED_POSE)  # its reader
         pubs = {t: harness.publisher(cls, t) for t, cls in (
             (topics.WIFI, String), (topics.IMU, Imu), (topics.MAGNETIC_FIELD, MagneticField),
             (topics.IMU_WINDOWS, Image), (topics.PDR_POSE, PoseWithCovarianceStamped),
@@ -100,3 +101,41 @@ def test_hostile_messages_are_counted_drops(ros_env, tiny_bundle):
     log = ''.join(lines)
     assert codes == {CONTAINER: 0}, log[-2000:]
     assert 'Traceback' not in log and 'FATAL' not in log, log[-3000:]
+
+
+def test_a_callback_that_raises_is_a_counted_drop_and_nothing_at_shutdown(ros_env):
+    """GuardedNode: an exception no decoder foresaw is dropped and counted, the node goes on;
+    once the context shuts down, what fails because of it is not reported at all."""
+    import rclpy
+
+    from ipin_loc_nodes.diagnostics import NodeDiagnostics
+    from ipin_loc_nodes.node_common import GuardedNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=[])
+
+    class Fragile(GuardedNode):
+        def __init__(self) -> None:
+            super().__init__('fragile', context=context)
+            self.diag = NodeDiagnostics(self, ('/x',))
+            self.sub = self.create_subscription(String, 'x', self.on_x, qos.STREAM)
+            self.timer = self.create_timer(3600.0, self.tick)
+
+        def on_x(self, msg) -> None:
+            raise ZeroDivisionError(msg.data)
+
+        def tick(self) -> None:
+            raise RuntimeError("publisher's context is invalid")
+
+    node = Fragile()
+    try:
+        node.sub.callback(String(data='unforeseen'))
+        node.timer.callback()
+        assert node.diag.dropped['callback_error'] == 2
+        context.shutdown()
+        node.sub.callback(String(data='at shutdown'))
+        node.timer.callback()
+        assert node.diag.dropped['callback_error'] == 2
+    finally:
+        node.destroy_node()
+        context.try_shutdown()

@@ -18,6 +18,7 @@ import dataclasses
 import io
 import math
 import os
+import signal
 import sys
 import typing
 from collections.abc import Mapping
@@ -312,10 +313,21 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_further_interrupts()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def ignore_further_interrupts() -> None:
+    """The node is ending: a second SIGINT (Ctrl-C reaches the whole process group, then the
+    graph's stop() sends its own) must not raise a KeyboardInterrupt into the clean-up (a
+    traceback from torch's exit handlers). SIGTERM and SIGKILL still end the process."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread (a node run inside a test): nothing to do
+        pass
 
 
 EXECUTORS = ('events', 'single')

@@ -26,7 +26,12 @@ from rclpy.parameter import Parameter
 from ipin_loc_msgs_py.topics import NODES
 
 from ipin_loc_nodes.data.model_bundle import BundleError
-from ipin_loc_nodes.node_common import StartupError, new_executor, spin
+from ipin_loc_nodes.node_common import (
+    StartupError,
+    ignore_further_interrupts,
+    new_executor,
+    spin,
+)
 
 
 def _class_of(name: str):
@@ -96,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_further_interrupts()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
