@@ -16,6 +16,8 @@ from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import MANIFEST, BundleError
 from ipin_loc_nodes.data.model_bundle import load_bundle as load_bundle_files
 
+BUNDLE_LONG_EXAMPLES = 300  # each example reads a whole bundle (~0.3 s)
+
 
 def load_everything(path) -> None:
     """What the nodes and the batch path read of a bundle, all of it."""
@@ -76,7 +78,7 @@ def _mutated_manifest_is_bundle_error(tiny_bundle, tmp_path_factory, edits) -> N
 
 def _manifest_fuzz(tiny_bundle, tmp_path_factory, which: int) -> None:
     both(lambda edits: _mutated_manifest_is_bundle_error(tiny_bundle, tmp_path_factory, edits),
-         _manifest_mutations())[which]()
+         _manifest_mutations(), long_examples=BUNDLE_LONG_EXAMPLES)[which]()
 
 
 def test_fuzzed_manifests_are_bundle_errors(tiny_bundle, tmp_path_factory):
@@ -104,7 +106,7 @@ COMPONENT_FILES = ['knn.npz', 'paths.npz', 'wifi.pt', 'pdr.pt']
 def _component_fuzz(tiny_bundle, tmp_path_factory, name, which: int) -> None:
     data = (tiny_bundle / name).read_bytes()
     both(lambda d: _damaged_file_is_bundle_error(tiny_bundle, tmp_path_factory, name, d),
-         damaged(data))[which]()
+         damaged(data), long_examples=BUNDLE_LONG_EXAMPLES)[which]()
 
 
 @pytest.mark.parametrize('name', COMPONENT_FILES)

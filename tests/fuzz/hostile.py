@@ -90,9 +90,9 @@ def _flip(data: bytes, flips) -> bytes:
     return bytes(out)
 
 
-def both(prop, *strategies, **kwargs):
+def both(prop, *strategies, long_examples: int = LONG_EXAMPLES, **kwargs):
     """(default test, long test): `prop` under @given(*strategies), SHORT_EXAMPLES in every
-    run and LONG_EXAMPLES behind the `fuzz` marker. No deadline: a loaded machine is slow."""
+    run and `long_examples` behind the `fuzz` marker. No deadline: a loaded machine is slow."""
     common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                         HealthCheck.data_too_large,
                                                         HealthCheck.filter_too_much,
@@ -100,6 +100,6 @@ def both(prop, *strategies, **kwargs):
                   **kwargs)
     short = settings(max_examples=SHORT_EXAMPLES, derandomize=True, database=None,
                      **common)(given(*strategies)(prop))
-    long = pytest.mark.fuzz(settings(max_examples=LONG_EXAMPLES, **common)(
+    long = pytest.mark.fuzz(settings(max_examples=long_examples, **common)(
         given(*strategies)(prop)))
     return short, long

@@ -492,6 +492,10 @@ def run(args: argparse.Namespace) -> int:
     except (ConvertError, LogfileError) as exc:
         print(f'ipin-loc convert: {exc}', file=sys.stderr)
         return 1
+    except OSError as exc:  # the output cannot be written (a folder missing rights, disk full)
+        print(f'ipin-loc convert: cannot write {exc.filename or args.output}: '
+              f'{exc.strerror or exc}', file=sys.stderr)
+        return 1
     for s in stats:
         print(s.summary())
     return 0
