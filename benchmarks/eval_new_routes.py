@@ -5,15 +5,17 @@ on the split's training logs (repetitions 01-02 and trials 51, 52) minus every l
 localise trial X's repetition 03 with its first landmark as the initial pose (as `ipin-loc
 ablate` does), and score every stage (PDR alone, WiFi alone, KF, final output) with the IPIN
 metric, per trial and pooled. The deep system is the default configuration (deep PDR + WiFi VAE
-+ EKF with path constraint + projection); the classic one is the ablation's Weinberg + kNN + KF +
-projection. Both come from `offline.ablation.localizer` and `offline.ablation.evaluate_logs`,
-the code paths of `ipin-loc ablate`.
++ EKF with path constraint + projection); "Weinberg" is the same system with the Weinberg PDR
+instead of the deep one (its PDR alone is the Weinberg PDR's); the classic one is the
+ablation's Weinberg + kNN + KF + projection. All come from `offline.ablation.localizer` and
+`offline.ablation.evaluate_logs`, the code paths of `ipin-loc ablate`. With several `--seeds`
+a summary table gives the pooled p75 per seed and their mean.
 
 One training per trial (~1 min alone): trained bundles are kept under --cache and reused while
 their training logs and TrainConfig match. Prints the table and writes it into
 benchmarks/RESULTS.md between the markers of its own section.
 
-Usage: nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py [--trials 01 21] [--seed 0]
+Usage: nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py [--trials 01 21] [--seeds 0 1 2]
            [--cache out/new_routes] [--data DIR] [--no-results]
            [--fusion NAME=VALUE ...] [--novelty NAME=VALUE ...] [--projection NAME=VALUE ...]
 The overrides change the deep system only (what each new-route setting buys), e.g.
@@ -113,8 +115,9 @@ def evaluate_trial(model_dir: Path, log, overrides: dict | None = None) -> dict:
     _, deep_errs, deep_res = evaluate_logs(deep, [log])
     classic = localizer(model, 'weinberg', 'knn', paths=False, bias=False)
     _, classic_errs, _ = evaluate_logs(classic, [log])
+    _, weinberg_errs, _ = evaluate_logs(localizer(model, 'weinberg', 'vae'), [log])
     fixes = deep_res[0].wifi
-    return {'deep': deep_errs[0], 'classic': classic_errs[0],
+    return {'deep': deep_errs[0], 'classic': classic_errs[0], 'weinberg': weinberg_errs[0],
             'wifi_scans': len(fixes), 'wifi_valid': int(sum(f.valid for f in fixes)),
             'wifi_novel_rejected': int(sum((not f.valid) and bool(np.isfinite(f.novelty))
                                            for f in fixes))}
@@ -126,24 +129,58 @@ def p75(errors) -> float:
 
 def format_table(per_trial: dict[str, dict]) -> str:
     head = ['trial', 'n'] + [f'deep {c}' for _, c in STAGE_COLUMNS] + \
+        ['Weinberg PDR', 'Weinberg final'] + \
         [f'classic {c}' for _, c in STAGE_COLUMNS] + ['WiFi fixes (rejected as novel)']
     lines = ['| ' + ' | '.join(head) + ' |', '| --- |' + ' ---: |' * (len(head) - 1)]
 
-    def row(name, deep, classic, fixes):
+    def row(name, deep, weinberg, classic, fixes):
         n = len(deep['projected'])
         cells = [name, str(n)] + [f'{p75(deep[s]):.2f}' for s, _ in STAGE_COLUMNS] + \
+            [f'{p75(weinberg["pdr"]):.2f}', f'{p75(weinberg["projected"]):.2f}'] + \
             [f'{p75(classic[s]):.2f}' for s, _ in STAGE_COLUMNS] + [fixes]
         return '| ' + ' | '.join(cells) + ' |'
 
     for trial, r in per_trial.items():
-        lines.append(row(trial, r['deep'], r['classic'],
+        lines.append(row(trial, r['deep'], r['weinberg'], r['classic'],
                          f"{r['wifi_valid']} of {r['wifi_scans']} ({r['wifi_novel_rejected']})"))
-    pool = {k: {s: np.concatenate([r[k][s] for r in per_trial.values()]) for s, _ in STAGE_COLUMNS}
-            for k in ('deep', 'classic')}
+    pool = pooled_errors(per_trial)
     tot = [sum(r[k] for r in per_trial.values())
            for k in ('wifi_valid', 'wifi_scans', 'wifi_novel_rejected')]
-    lines.append(row('**pooled**', pool['deep'], pool['classic'],
+    lines.append(row('**pooled**', pool['deep'], pool['weinberg'], pool['classic'],
                      f'{tot[0]} of {tot[1]} ({tot[2]})'))
+    return '\n'.join(lines)
+
+
+def pooled_errors(per_trial: dict[str, dict]) -> dict:
+    return {k: {s: np.concatenate([r[k][s] for r in per_trial.values()]) for s, _ in STAGE_COLUMNS}
+            for k in SYSTEMS}
+
+
+SYSTEMS = ('deep', 'weinberg', 'classic')
+SUMMARY = (('deep', 'pdr', 'deep PDR alone'), ('weinberg', 'pdr', 'Weinberg PDR alone'),
+           ('deep', 'projected', 'full system, deep PDR'),
+           ('weinberg', 'projected', 'full system, Weinberg PDR'),
+           ('classic', 'projected', 'classic system'))
+
+
+def summary_table(by_seed: dict[int, dict[str, dict]]) -> str:
+    """Pooled p75 per seed and the mean, with the deep / Weinberg ratios."""
+    seeds = list(by_seed)
+    pools = {seed: pooled_errors(per_trial) for seed, per_trial in by_seed.items()}
+    lines = ['| pooled p75 (m) | ' + ' | '.join(f'seed {s}' for s in seeds) + ' | mean |',
+             '| --- |' + ' ---: |' * (len(seeds) + 1)]
+    means = {}
+    for system, stage, label in SUMMARY:
+        vals = [p75(pools[s][system][stage]) for s in seeds]
+        means[(system, stage)] = float(np.mean(vals))
+        lines.append(f'| {label} | ' + ' | '.join(f'{v:.2f}' for v in vals)
+                     + f' | {means[(system, stage)]:.2f} |')
+    lines.append('| deep / Weinberg, PDR alone (target <= 0.85) | | '
+                 + '| ' * (len(seeds) - 1)
+                 + f'{means[("deep", "pdr")] / means[("weinberg", "pdr")]:.2f} |')
+    lines.append('| deep / Weinberg, full system (target <= 1) | | '
+                 + '| ' * (len(seeds) - 1)
+                 + f'{means[("deep", "projected")] / means[("weinberg", "projected")]:.2f} |')
     return '\n'.join(lines)
 
 
@@ -162,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--data', type=Path, default=DEFAULT_DATA, help='ipin2023 data folder')
     ap.add_argument('--trials', nargs='+', default=list(TRIALS), metavar='NN')
-    ap.add_argument('--seed', type=int, default=0, help='training seed (0)')
+    ap.add_argument('--seeds', '--seed', type=int, nargs='+', default=[0],
+                    help='training seeds (one bundle per trial and seed)')
     ap.add_argument('--cache', type=Path, default=REPO / 'out' / 'new_routes',
                     help='trained bundles, one per left-out trial (out/new_routes)')
     ap.add_argument('--json', type=Path, help='also write the per-trial errors here')
@@ -199,42 +237,52 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     started = time.perf_counter()
     train_paths, val_paths = split_validation(find_logs([logs_dir]), VAL_PATTERN)
-    config = TrainConfig(seed=args.seed)
-    per_trial: dict[str, dict] = {}
+    by_seed: dict[int, dict[str, dict]] = {}
     trained = 0
-    for trial in [t for t in TRIALS if t in args.trials]:
-        val = [p for p in val_paths if trial_of(p) == trial]
-        if len(val) != 1:
-            print(f'eval_new_routes: trial {trial}: {len(val)} validation logs', file=sys.stderr)
-            return 2
-        train = [p for p in train_paths if trial_of(p) != trial]
-        model_dir, new = cached_bundle(args.cache, trial, train, config, print)
-        trained += new
-        per_trial[trial] = evaluate_trial(model_dir, load_logs(val, print)[0], overrides)
-        r = per_trial[trial]
-        print(f'[new-routes] trial {trial}: p75 deep PDR {p75(r["deep"]["pdr"]):.2f} final '
-              f'{p75(r["deep"]["projected"]):.2f} m, classic final '
-              f'{p75(r["classic"]["projected"]):.2f} m', flush=True)
+    for seed in args.seeds:
+        config = TrainConfig(seed=seed)
+        per_trial: dict[str, dict] = {}
+        for trial in [t for t in TRIALS if t in args.trials]:
+            val = [p for p in val_paths if trial_of(p) == trial]
+            if len(val) != 1:
+                print(f'eval_new_routes: trial {trial}: {len(val)} validation logs',
+                      file=sys.stderr)
+                return 2
+            train = [p for p in train_paths if trial_of(p) != trial]
+            model_dir, new = cached_bundle(args.cache, trial, train, config, print)
+            trained += new
+            per_trial[trial] = evaluate_trial(model_dir, load_logs(val, print)[0], overrides)
+            r = per_trial[trial]
+            print(f'[new-routes] seed {seed} trial {trial}: p75 deep PDR '
+                  f'{p75(r["deep"]["pdr"]):.2f}, Weinberg PDR {p75(r["weinberg"]["pdr"]):.2f}, '
+                  f'final deep {p75(r["deep"]["projected"]):.2f}, Weinberg '
+                  f'{p75(r["weinberg"]["projected"]):.2f}, classic '
+                  f'{p75(r["classic"]["projected"]):.2f} m', flush=True)
+        by_seed[seed] = per_trial
     minutes = (time.perf_counter() - started) / 60
-    table = format_table(per_trial)
     machine = (f'{platform.machine()}, {os.cpu_count()} logical CPUs, Python '
                f'{platform.python_version()}')
+    seeds = ' '.join(map(str, args.seeds))
+    subset = '' if set(per_trial) == set(TRIALS) else ' --trials ' + ' '.join(per_trial)
+    tables = '\n\n'.join(f'Seed {seed}:\n\n{format_table(pt)}' for seed, pt in by_seed.items())
     section = (f'## New routes (trained without the trial)\n\n'
                f"p75 (m) of the IPIN metric per stage: train on the validation split's training "
                f'logs minus every log of the trial, localise its repetition 03 from its first '
-               f'landmark. Deep: the default system; classic: Weinberg + kNN + KF + projection. '
-               f'Seed {args.seed}, trials {" ".join(per_trial)}'
+               f'landmark. Deep: the default system; Weinberg: the same with the Weinberg PDR; '
+               f'classic: Weinberg + kNN + KF + projection. Seeds {seeds}, trials '
+               f'{" ".join(per_trial)}'
                f'{"" if set(per_trial) == set(TRIALS) else " (a subset of the 12)"}. Command: '
-               f'`nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py --seed {args.seed}'
-               f'{"" if set(per_trial) == set(TRIALS) else " --trials " + " ".join(per_trial)}` '
-               f'({minutes:.1f} min, {trained} of the {len(per_trial)} trainings included, the '
-               f'others from its cache) on '
-               f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n{table}\n')
+               f'`nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py --seeds {seeds}'
+               f'{subset}` ({minutes:.1f} min, {trained} of the {len(per_trial) * len(by_seed)} '
+               f'trainings included, the others from its cache) on '
+               f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n'
+               f'{summary_table(by_seed)}\n\n{tables}\n')
     print(section)
     if args.json:
         args.json.write_text(json.dumps(
-            {t: {k: ({s: v.tolist() for s, v in r[k].items()} if isinstance(r[k], dict)
-                     else r[k]) for k in r} for t, r in per_trial.items()}, indent=1) + '\n')
+            {seed: {t: {k: ({s: v.tolist() for s, v in r[k].items()} if isinstance(r[k], dict)
+                            else r[k]) for k in r} for t, r in pt.items()}
+             for seed, pt in by_seed.items()}, indent=1) + '\n')
     if not args.no_results:
         write_results(section)
         print(f'wrote {RESULTS.relative_to(REPO)}')

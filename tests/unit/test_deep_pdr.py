@@ -52,7 +52,8 @@ def synthetic_logs(n_logs: int = 3, n: int = 60, seed: int = 0) -> list[LogWindo
     return out
 
 
-TINY = PdrTrainConfig(arch='cnn', epochs=6, patience=10, batch_size=32, seed=3, val_fraction=0.34)
+TINY = PdrTrainConfig(arch='cnn', labels='steps', epochs=6, patience=10, batch_size=32, seed=3,
+                      val_fraction=0.34)  # the paper's step pseudo labels
 
 
 def quiet(_: str) -> None:

@@ -180,7 +180,7 @@ def test_filter_turns_the_pdr_increments_by_the_map_correction():
 
 def test_an_ensemble_averages_its_members():
     data = synthetic_logs()
-    cfg = PdrTrainConfig(arch='cnn', epochs=3, patience=10, batch_size=32, seed=3,
+    cfg = PdrTrainConfig(arch='cnn', labels='steps', epochs=3, patience=10, batch_size=32, seed=3,
                          val_fraction=0.34, n_members=2)
     model = train_pdr([], None, cfg, progress=lambda _m: None, prepared=data)
     state, meta = model.model_state()
@@ -203,7 +203,7 @@ def test_an_ensemble_averages_its_members():
 
 def test_streaming_deep_pdr_rotates_with_its_tracker():
     data = synthetic_logs(seed=1)
-    cfg = PdrTrainConfig(arch='cnn', epochs=2, patience=10, batch_size=32, seed=1,
+    cfg = PdrTrainConfig(arch='cnn', labels='steps', epochs=2, patience=10, batch_size=32, seed=1,
                          val_fraction=0.34, heading=HeadingConfig('ahrs'))
     predictor = PdrPredictor(train_pdr([], None, cfg, progress=lambda _m: None, prepared=data))
     rng = np.random.default_rng(3)

@@ -1,12 +1,21 @@
-"""Training the PDRs: the deep PDR on step-following pseudo labels, and the Weinberg fit.
+"""Training the PDRs: the deep PDR (segment loss, or the paper's step pseudo labels) and the
+Weinberg fit.
 
-Deep PDR loss: L2 on the heading-frame displacement + alpha * cross-entropy on walking/still.
-Adam, early stopping on the loss of held-out training logs, seeded and repeatable
-(deterministic CPU kernels, one thread). Chosen on the validation split
-(benchmarks/eval_pdr.py, three seeds): the amplitude-normalised features, the per-phone
-stratified early-stopping split, and the BiLSTM as default (see the README's ablation). On
-these logs the heading offset differs by route (magnetic disturbances) far more than by phone,
-so one offset serves all phones; per-phone values are kept in the metadata for information.
+Segment loss (`labels='segments'`, the default): landmarks are exact but sparse. Between two
+consecutive landmarks the network's displacements, rotated by the heading the predictor uses at
+run time (the tracked phone heading plus the offset, plus the network's own angle and
+correction heads), must add up to the segment's true displacement, whatever the shape of the
+walk in between; a segment whose ends lie on different floors (stairs) is left out. Each window
+counts by the share of its stride inside the segment. A small extra term follows the
+step-following pseudo labels' stride length, and a cross-entropy trains walking/still. The
+logs of each phone weigh the same in total. Early stopping and the ensemble members' choice
+of epoch use the integrated segment error of held-out training logs (sum of |error| over sum of
+segment lengths), not a per-window loss.
+
+Step labels (`labels='steps' | 'constant'`): L2 on the heading-frame displacement of each
+window + alpha * cross-entropy on walking/still, early stopping on that loss.
+
+Adam, seeded and repeatable (deterministic CPU kernels, one thread).
 """
 
 from __future__ import annotations
@@ -23,10 +32,27 @@ from torch import nn
 from ipin_loc_msgs_py.frame import LocalFrame
 
 from ipin_loc_nodes.core.fusion.heading_map import HeadingMap, fit_heading_map, heading_errors
-from ipin_loc_nodes.core.pdr.features import FEATURES, N_FEATURES, pdr_features
+from ipin_loc_nodes.core.pdr.features import (
+    FEATURES,
+    HEADING_HISTORY,
+    N_FEATURES,
+    SIDE,
+    HeadingHistory,
+    pdr_features,
+    side_features,
+)
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
-from ipin_loc_nodes.core.pdr.models import build_model
-from ipin_loc_nodes.core.pdr.predictor import MEMBER_PREFIX, META_VERSION, PdrModel, model_input
+from ipin_loc_nodes.core.pdr.models import OUTPUTS, build_model, build_segment_model
+from ipin_loc_nodes.core.pdr.predictor import (
+    MEMBER_PREFIX,
+    META_VERSION,
+    SEGMENT_LABELS,
+    PdrModel,
+    build_network,
+    member_states,
+    model_input,
+    segment_motion,
+)
 from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
 from ipin_loc_nodes.core.windows import WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import SensorLog
@@ -45,14 +71,26 @@ def _rotate(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
 
 
+LABELS = (SEGMENT_LABELS, 'steps', 'constant')
+
+
 @dataclass(frozen=True)
 class PdrTrainConfig:
     arch: str = 'bilstm'  # 'cnn' | 'bilstm' (best mean over 3 seeds on the validation split)
-    input: str = 'raw'  # 'raw' | 'rp' (recurrence plots, CNN only)
-    labels: str = 'steps'  # pseudo labels: 'steps' | 'constant'
+    input: str = 'raw'  # 'raw' | 'rp' (recurrence plots, CNN, step labels only)
+    labels: str = SEGMENT_LABELS  # 'segments' (segment loss) | 'steps' | 'constant' (paper)
+    # --- segment models only ---
+    output: str = 'gain'  # 'gain' on the Weinberg step length | 'direct' stride length
+    sideways: bool = True  # the angle head (walking direction relative to the phone heading)
+    history_s: float = 8.0  # causal heading history of the correction head (s); 0: no head
+    step_weight: float = 0.1  # weight of the step-following stride-length term
+    mask_stairs: bool = True  # leave out segments whose landmarks are on different floors
+    phone_balance: bool = True  # every phone's logs weigh the same in total
+    augment_gain: float = 0.0  # acceleration gain drawn in [1 - a, 1 + a] per log and epoch
+    gyro_noise: float = 0.05  # noise on the normalised gyroscope inputs (training only)
     rp_eps: float = 0.5  # recurrence threshold, in training standard deviations
     epochs: int = 30
-    patience: int = 5
+    patience: int = 5  # epochs without a better held-out error before stopping
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 1e-5
@@ -171,11 +209,20 @@ class _Deterministic:
 
 def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig = PdrTrainConfig(),
               progress: Callable[[str], None] = print,
-              prepared: list[LogWindows] | None = None) -> PdrModel:
-    """Train the deep PDR on the pseudo labels of `logs` (each with >= 2 landmarks).
+              prepared: list | None = None,
+              step_model: WeinbergPdrConfig | None = None) -> PdrModel:
+    """Train the deep PDR on `logs` (each with >= 2 landmarks): through the segment loss
+    (`config.labels == 'segments'`, `step_model`: the fitted Weinberg PDR whose step length a
+    'gain' model corrects) or on step pseudo labels.
 
-    `prepared`: `prepare_log` results for these logs, to share windowing across trainings.
+    `prepared`: `prepare_sequence` (segments) or `prepare_log` (step labels) results for these
+    logs, to share windowing across trainings.
     """
+    if config.labels not in LABELS:
+        raise ValueError(f'PDR labels must be one of {LABELS}, got {config.labels!r}')
+    if config.labels == SEGMENT_LABELS:
+        return train_segment_pdr(logs, frame, config, step_model or WeinbergPdrConfig(),
+                                 progress, prepared)
     t_start = time.monotonic()
     data = prepared if prepared is not None else [
         prepare_log(log, frame, config.window, config.labels, config.sample_every_s,
@@ -197,11 +244,7 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
     heading_map = fit_pdr_heading_map(data, offset, config.heading_map_cell_m)
     members = [_train_member(data, offset, config, i, progress)
                for i in range(config.n_members)]
-    if config.n_members == 1:
-        state = members[0].state
-    else:  # one state dict, each member's keys under its prefix
-        state = {f'{MEMBER_PREFIX}{i}.{k}': v for i, m in enumerate(members)
-                 for k, v in m.state.items()}
+    state = ensemble_state([m.state for m in members])
     first = members[0]
     meta = {
         'version': META_VERSION,
@@ -231,6 +274,14 @@ def train_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig =
     progress(f'deep PDR trained in {meta["train"]["seconds"]} s ({config.n_members} '
              f'network(s), best epochs {[m.train["best_epoch"] for m in members]})')
     return PdrModel(state_dict=state, meta=meta)
+
+
+def ensemble_state(states: list[dict]) -> dict:
+    """One state dict for the ensemble: a single network's as is, else each member's keys
+    under its prefix (`core.pdr.predictor.member_states` splits it again)."""
+    if len(states) == 1:
+        return states[0]
+    return {f'{MEMBER_PREFIX}{i}.{k}': v for i, st in enumerate(states) for k, v in st.items()}
 
 
 @dataclass
@@ -373,3 +424,374 @@ def fit_weinberg(logs: list[SensorLog], frame: LocalFrame,
                              step_var=base.step_var, window=base.window, steps=base.steps,
                              heading=base.heading, heading_map=heading_map.to_dict(),
                              fit_info={'n_logs': len(headings), 'k_per_log': k_logs})
+
+
+# --- the segment loss -----------------------------------------------------------------------
+
+@dataclass
+class LogSequence:
+    """One training log for the segment loss: the windows the landmarks' span touches, with
+    the inputs the predictor computes for them at run time (the same objects, fed in order),
+    and the log's landmark segments."""
+
+    name: str
+    phone: str
+    features: np.ndarray  # (N, 13, n) float32, heading-frame features
+    side: np.ndarray  # (N, N_SIDE) float32
+    history: np.ndarray | None  # (N, H, N_HISTORY) float32 (None: no correction head)
+    step_length: np.ndarray  # (N,) the Weinberg step length of each window (m)
+    heading: np.ndarray  # (N,) the tracked phone heading (rad, without the offset)
+    walking: np.ndarray  # (N,) bool, step-following pseudo label
+    labelled: np.ndarray  # (N,) bool: the pseudo labels are defined (inside the landmarks)
+    step_disp: np.ndarray  # (N, 2) step-following pseudo-label displacement (map, m)
+    xy: np.ndarray  # (N, 2) pseudo position at mid-stride (map; NaN outside), heading map
+    floor: np.ndarray  # (N,)
+    seg_share: np.ndarray  # (S, N) share of each window's stride inside each segment
+    seg_disp: np.ndarray  # (S, 2) the segment's true displacement (map, m)
+
+    @property
+    def seg_len(self) -> np.ndarray:
+        return np.linalg.norm(self.seg_disp, axis=1)
+
+
+def segment_shares(t_end: np.ndarray, stride_s: float, shift_s: float, lm_t: np.ndarray,
+                   keep: np.ndarray) -> np.ndarray:
+    """(S, N): the share of each window's stride [t_end - shift - stride, t_end - shift] that
+    lies inside segment i = [lm_t[i], lm_t[i + 1]], for the segments with keep[i]."""
+    t0 = np.asarray(t_end, float)[None, :] - shift_s - stride_s
+    t1 = t0 + stride_s
+    a, b = lm_t[:-1][keep][:, None], lm_t[1:][keep][:, None]
+    return np.clip((np.minimum(t1, b) - np.maximum(t0, a)) / stride_s, 0.0, 1.0)
+
+
+def prepare_sequence(log: SensorLog, frame: LocalFrame, config: PdrTrainConfig,
+                     step_model: WeinbergPdrConfig) -> LogSequence:
+    """The segment-loss inputs of one training log (`LogSequence`). Every window goes through
+    the run-time objects (heading tracker, heading history, Weinberg step units) in order, so
+    training sees what the node computes; the segments are its consecutive landmarks (those on
+    two floors left out with `config.mask_stairs`)."""
+    window = config.window
+    n = window.n_samples
+    stride_n = int(round(window.stride_s * window.rate_hz))
+    tracker = HeadingTracker(config.heading, window, n - stride_n, n)
+    history_len = history_length(config)
+    history = HeadingHistory(history_len, window.stride_s, window.rate_hz, n - stride_n, n) \
+        if history_len else None
+    steps = WeinbergPdr(step_model)
+    t_end, feats, side, hist, length, heading = [], [], [], [], [], []
+    for w in windows_from_streams(imu_stream(log), mag_stream(log), window):
+        if not np.all(np.isfinite(w.data)):  # rejected at run time, state untouched
+            continue
+        f, _ = pdr_features(w.data, stride_n)
+        h = tracker.update(w.t_end, w.data)
+        n_steps, units = steps.step_units(w.data)
+        t_end.append(w.t_end)
+        feats.append(f)
+        side.append(side_features(w.data, units, n_steps))
+        length.append(step_model.k_weinberg * units)
+        heading.append(h)
+        if history is not None:
+            hist.append(history.update(w.t_end, w.data, h))
+    lm = landmarks_of(log, frame)
+    t_end = np.asarray(t_end, float)
+    if len(lm) < 2 or len(t_end) == 0:
+        raise ValueError(f'{log.path}: no segment to train on ({len(lm)} landmarks, '
+                         f'{len(t_end)} windows)')
+    keep = np.ones(len(lm) - 1, bool)
+    if config.mask_stairs:
+        keep &= lm.floor[:-1] == lm.floor[1:]
+    keep &= np.diff(lm.t) > 0
+    shift = step_model.lag_s if config.output == 'gain' else 0.0
+    share = segment_shares(t_end, window.stride_s, shift, lm.t, keep)
+    step_t = step_times(log)
+    labels = window_labels(log, frame, t_end, window.stride_s, 'steps', step_t)
+    use = share.sum(axis=0) > 0
+    use |= labels.valid
+    xy, floor, _ = pseudo_positions(log, frame, t_end - window.stride_s / 2, 'steps', step_t)
+    idx = np.flatnonzero(use)
+    return LogSequence(
+        name=str(log.path), phone=log.phone_model,
+        features=np.stack(feats)[idx], side=np.stack(side)[idx],
+        history=np.stack(hist)[idx] if hist else None,
+        step_length=np.asarray(length)[idx], heading=np.asarray(heading)[idx],
+        walking=labels.walking[idx], labelled=labels.valid[idx], step_disp=labels.disp[idx],
+        xy=xy[idx], floor=np.asarray(floor)[idx], seg_share=share[:, idx],
+        seg_disp=(lm.xy[1:] - lm.xy[:-1])[keep])
+
+
+def history_length(config: PdrTrainConfig) -> int:
+    """Strides of heading history the correction head sees (0: no head)."""
+    return int(round(config.history_s / config.window.stride_s)) if config.history_s > 0 else 0
+
+
+def segment_loss(pred: torch.Tensor, seg_disp: torch.Tensor, seg_len: torch.Tensor
+                 ) -> torch.Tensor:
+    """The segment loss of one log: mean over its segments of |sum of the predicted
+    displacements - true displacement|^2 / max(length, 1 m) (pred: (S, 2) sums, e.g.
+    `seg_share @ displacements`)."""
+    return (((pred - seg_disp) ** 2).sum(dim=1) / torch.clamp(seg_len, min=1.0)).mean()
+
+
+def segment_error(pred: np.ndarray, seqs: list[LogSequence]) -> float:
+    """Integrated segment error: sum over segments of |predicted - true displacement| over the
+    sum of their lengths (pred: each sequence's (S, 2) predicted segment displacements)."""
+    err = sum(float(np.linalg.norm(p - s.seg_disp, axis=1).sum()) for p, s in zip(pred, seqs))
+    total = sum(float(s.seg_len.sum()) for s in seqs)
+    return err / total if total > 0 else math.nan
+
+
+def train_segment_pdr(logs: list[SensorLog], frame: LocalFrame, config: PdrTrainConfig,
+                      step_model: WeinbergPdrConfig, progress: Callable[[str], None] = print,
+                      prepared: list[LogSequence] | None = None) -> PdrModel:
+    """The segment-loss deep PDR (see the module docstring); `prepared`: `prepare_sequence`
+    results of these logs."""
+    t_start = time.monotonic()
+    if config.output not in OUTPUTS:
+        raise ValueError(f'PDR output must be one of {OUTPUTS}, got {config.output!r}')
+    if config.input != 'raw':
+        raise ValueError("the segment-loss PDR takes raw windows only (input='raw')")
+    data = prepared
+    if data is None:
+        data = []
+        for log in logs:
+            try:
+                data.append(prepare_sequence(log, frame, config, step_model))
+            except ValueError as exc:
+                progress(f'[train] deep PDR: skipped {exc}')
+    n_seg = sum(len(d.seg_disp) for d in data)
+    if n_seg < 2:
+        raise ValueError(f'train_pdr: the segment loss needs landmark segments, the training '
+                         f'logs have {n_seg} (in {len(data)} logs with two landmarks or more)')
+    walking = np.concatenate([d.walking & d.labelled for d in data])
+    if not walking.any():
+        raise ValueError('train_pdr: no walking window between landmarks in the training logs '
+                         '(no step detected?)')
+    offset = fit_heading_offset(np.concatenate([d.heading for d in data]),
+                                np.concatenate([d.step_disp for d in data]), walking)
+    members = [_train_segment_member(data, offset, config, i, progress)
+               for i in range(config.n_members)]
+    state = ensemble_state([m.state for m in members])
+    first = members[0]
+    meta = {
+        'version': META_VERSION,
+        'kind': 'deep_pdr',
+        'arch': config.arch,
+        'input': 'raw',
+        'labels': SEGMENT_LABELS,
+        'output': config.output,
+        'sideways': config.sideways,
+        'in_channels': N_FEATURES,
+        'features': FEATURES,
+        'side': list(SIDE),
+        'history': list(HEADING_HISTORY),
+        'history_len': history_length(config),
+        'window': asdict(config.window),
+        'feature_mean': first.mean,
+        'feature_std': first.std,
+        'side_mean': first.side_mean,
+        'side_std': first.side_std,
+        'heading_offset': offset,
+        'heading': config.heading.to_dict(),
+        'step_model': {k: v for k, v in step_model.to_dict().items()
+                       if k not in ('heading_map', 'fit_info')},
+        'var_per_m': float(np.mean([m.var_per_m for m in members])),
+        'n_members': config.n_members,
+        'members': [{'feature_mean': m.mean, 'feature_std': m.std,
+                     'side_mean': m.side_mean, 'side_std': m.side_std, **m.train}
+                    for m in members],
+        'train': {**first.train, 'seed': config.seed, 'segments': n_seg,
+                  'seconds': round(time.monotonic() - t_start, 1)},
+    }
+    model = PdrModel(state_dict=state, meta=meta)
+    meta['heading_map'] = _segment_heading_map(model, data, config.heading_map_cell_m)
+    progress(f'deep PDR trained in {meta["train"]["seconds"]} s ({config.n_members} '
+             f'network(s), best epochs {[m.train["best_epoch"] for m in members]}, held-out '
+             f'segment error {[round(m.train["val_segment_error"], 4) for m in members]})')
+    return model
+
+
+@dataclass
+class _SegmentMember:
+    state: dict
+    mean: list[float]
+    std: list[float]
+    side_mean: list[float]
+    side_std: list[float]
+    var_per_m: float
+    train: dict
+
+
+class _Tensors:
+    """One sequence as tensors (normalised inputs, targets)."""
+
+    def __init__(self, d: LogSequence, mean, std, s_mean, s_std, offset: float) -> None:
+        self.x = torch.from_numpy(((d.features - mean[None, :, None])
+                                   / std[None, :, None]).astype(np.float32))
+        self.side = torch.from_numpy(((d.side - s_mean) / s_std).astype(np.float32))
+        self.side_mean = torch.from_numpy(np.asarray(s_mean, np.float32))
+        self.side_std = torch.from_numpy(np.asarray(s_std, np.float32))
+        self.history = None if d.history is None else torch.from_numpy(d.history)
+        self.length = torch.from_numpy(d.step_length.astype(np.float32))
+        self.heading = torch.from_numpy((d.heading + offset).astype(np.float32))
+        self.share = torch.from_numpy(d.seg_share.astype(np.float32))
+        self.seg_disp = torch.from_numpy(d.seg_disp.astype(np.float32))
+        self.seg_len = torch.from_numpy(d.seg_len.astype(np.float32))
+        lab = d.labelled
+        self.lab_idx = torch.from_numpy(np.flatnonzero(lab))
+        self.walk = torch.from_numpy(d.walking[lab].astype(np.int64))
+        walk_lab = d.labelled & d.walking
+        self.walk_idx = torch.from_numpy(np.flatnonzero(walk_lab))
+        self.walk_len = torch.from_numpy(
+            np.linalg.norm(d.step_disp[walk_lab], axis=1).astype(np.float32))
+
+
+def _segment_forward(net, t: _Tensors, config: PdrTrainConfig, sideways: bool,
+                     gain_aug: float = 1.0, gyro_noise: torch.Tensor | None = None):
+    x = t.x if gyro_noise is None else t.x + gyro_noise
+    side = t.side
+    length = t.length
+    if gain_aug != 1.0:  # the acceleration scaled: |a|'s std by gain, Weinberg's units by
+        length = length * gain_aug ** 0.25  # gain ** 0.25
+        raw = side * t.side_std + t.side_mean
+        raw = raw.clone()
+        raw[:, 0] += math.log(gain_aug)
+        raw[:, 1] = torch.log1p(torch.expm1(raw[:, 1]) * gain_aug ** 0.25)
+        side = (raw - t.side_mean) / t.side_std
+    gain, angle, corr, logits = net(x, side, t.history)
+    if not sideways:
+        angle = torch.zeros_like(angle)
+    dx, dy, fwd, p_walk, _ = segment_motion(gain, angle, corr, logits, length, t.heading,
+                                            config.output, torch)
+    pred = t.share @ torch.stack([dx, dy], dim=1)
+    return pred, fwd, logits
+
+
+def _train_segment_member(data: list[LogSequence], offset: float, config: PdrTrainConfig,
+                          index: int, progress: Callable[[str], None]) -> _SegmentMember:
+    """One network of the ensemble: member i trains with seed + 1000 i, which also picks the
+    logs its early stopping holds out."""
+    seed = config.seed + 1000 * index
+    train_idx, val_idx = _early_stopping_split([d.phone for d in data], config.val_fraction,
+                                               seed)
+    tr = [data[i] for i in train_idx]
+    va = [data[i] for i in val_idx] or tr
+    x_tr = np.concatenate([d.features for d in tr])
+    mean = x_tr.mean(axis=(0, 2))
+    std = np.maximum(x_tr.std(axis=(0, 2)), 1e-6)
+    side_tr = np.concatenate([d.side for d in tr])
+    s_mean = side_tr.mean(axis=0)
+    s_std = np.maximum(side_tr.std(axis=0), 1e-3)
+    tr_t = [_Tensors(d, mean, std, s_mean, s_std, offset) for d in tr]
+    va_t = [_Tensors(d, mean, std, s_mean, s_std, offset) for d in va]
+    phones = [d.phone for d in tr]
+    n_phones = len(set(phones))
+    weight = [len(tr) / (n_phones * phones.count(p)) if config.phone_balance else 1.0
+              for p in phones]
+    progress(f'deep PDR {config.arch}/{config.output}/segments #{index}: '
+             f'{sum(len(d.seg_disp) for d in tr)} segments in {len(tr)} logs + '
+             f'{sum(len(d.seg_disp) for d in va)} held out in {len(va)}, heading offset '
+             f'{math.degrees(offset):.1f} deg, history {history_length(config)} strides')
+    rng = np.random.default_rng(seed)
+    with _Deterministic(seed, config.threads):
+        net = build_segment_model(config.arch, N_FEATURES, config.window.n_samples, len(SIDE),
+                                  (history_length(config), len(HEADING_HISTORY))
+                                  if history_length(config) else None)
+        opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        ce = nn.CrossEntropyLoss()
+
+        def evaluate() -> tuple[float, list[np.ndarray]]:
+            net.eval()
+            with torch.inference_mode():
+                preds = [_segment_forward(net, t, config, config.sideways)[0].numpy()
+                         for t in va_t]
+            return segment_error(preds, va), preds
+
+        # Epoch 0, the untrained network (a 'gain' model is then the Weinberg PDR), is a
+        # candidate too: training keeps a network only if it is better on held-out logs.
+        va_err, _ = evaluate()
+        best = (va_err, 0, {k: v.clone() for k, v in net.state_dict().items()}, None)
+        progress(f'  epoch   0  held-out segment error {va_err:.4f}')
+        for epoch in range(1, config.epochs + 1):
+            t0 = time.monotonic()
+            net.train(True)
+            total = 0.0
+            for i in rng.permutation(len(tr_t)):
+                t = tr_t[i]
+                gain_aug = (float(rng.uniform(1 - config.augment_gain, 1 + config.augment_gain))
+                            if config.augment_gain > 0 else 1.0)
+                noise = None
+                if config.gyro_noise > 0:
+                    noise = torch.zeros_like(t.x)
+                    noise[:, 4:8] = torch.from_numpy(rng.normal(
+                        0.0, config.gyro_noise, (len(t.x), 4, t.x.shape[2])).astype(np.float32))
+                pred, fwd, logits = _segment_forward(net, t, config, config.sideways, gain_aug,
+                                                     noise)
+                loss = segment_loss(pred, t.seg_disp, t.seg_len)
+                if config.step_weight > 0 and len(t.walk_idx):
+                    loss = loss + config.step_weight * (
+                        (fwd[t.walk_idx] - t.walk_len) ** 2).mean()
+                if config.alpha > 0 and len(t.lab_idx):
+                    loss = loss + config.alpha * ce(logits[t.lab_idx], t.walk)
+                loss = weight[i] * loss
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                total += loss.item()
+            va_err, _ = evaluate()
+            progress(f'  epoch {epoch:3d}  train loss {total / len(tr_t):.4f}  held-out segment '
+                     f'error {va_err:.4f}  ({time.monotonic() - t0:.1f} s)')
+            if va_err < best[0]:
+                best = (va_err, epoch, {k: v.clone() for k, v in net.state_dict().items()}, None)
+            elif epoch - best[1] >= config.patience:
+                progress(f'  early stop: best epoch {best[1]}')
+                break
+        net.load_state_dict(best[2])
+        va_err, preds = evaluate()
+    # Along-track variance per metre walked, from the held-out segments (the heading part of
+    # the error is the filter's heading-bias state's).
+    along = np.concatenate([np.linalg.norm(p, axis=1) - d.seg_len for p, d in zip(preds, va)])
+    lengths = np.concatenate([d.seg_len for d in va])
+    var_per_m = float(np.sum(along ** 2) / max(float(lengths.sum()), 1e-9))
+    return _SegmentMember(
+        state=best[2], mean=[float(v) for v in mean], std=[float(v) for v in std],
+        side_mean=[float(v) for v in s_mean], side_std=[float(v) for v in s_std],
+        var_per_m=var_per_m,
+        train={'best_epoch': best[1], 'val_segment_error': va_err, 'n_train_logs': len(tr),
+               'n_val_logs': len(val_idx), 'member_seed': seed})
+
+
+def _segment_heading_map(model: PdrModel, data: list[LogSequence], cell_m: float) -> dict | None:
+    """The heading map of a segment model: the error of its own walking direction (tracked
+    heading + offset + angle + correction) against the step-following labels' bearings, on
+    the training windows."""
+    nets = []
+    for st in member_states(model.meta, model.state_dict):
+        net = build_network(model.meta)
+        net.load_state_dict(st)
+        net.eval()
+        nets.append(net)
+    norms = model.meta['members']
+    errs, dists, xys, floors = [], [], [], []
+    with torch.inference_mode():
+        for d in data:
+            yaws = []
+            for net, nm in zip(nets, norms):
+                t = _Tensors(d, np.asarray(nm['feature_mean']), np.asarray(nm['feature_std']),
+                             np.asarray(nm['side_mean']), np.asarray(nm['side_std']),
+                             float(model.meta['heading_offset']))
+                gain, angle, corr, logits = net(t.x, t.side, t.history)
+                if not model.meta.get('sideways', True):
+                    angle = torch.zeros_like(angle)
+                yaws.append(segment_motion(gain, angle, corr, logits, t.length, t.heading,
+                                           model.meta['output'], torch)[4].numpy())
+            yaw = np.angle(np.mean(np.exp(1j * np.asarray(yaws)), axis=0))
+            use = d.labelled & d.walking
+            err, dist = heading_errors(d.step_disp[use], yaw[use])
+            errs.append(err)
+            dists.append(dist)
+            xys.append(d.xy[use])
+            floors.append(d.floor[use])
+    if not errs or not sum(len(e) for e in errs):
+        return None
+    return fit_heading_map(np.concatenate(xys), np.concatenate(floors), np.concatenate(errs),
+                           np.concatenate(dists), cell_m=cell_m).to_dict()

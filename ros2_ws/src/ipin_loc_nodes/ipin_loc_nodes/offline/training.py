@@ -35,6 +35,10 @@ class TrainConfig:
     pdr_labels: str = 'steps'  # 'steps' | 'constant'
     pdr_epochs: int = 30
     pdr_members: int = 1  # deep PDR ensemble: networks averaged (seeds seed + 1000 i)
+    pdr_output: str = 'gain'  # segment models: 'gain' on Weinberg's step length | 'direct'
+    pdr_sideways: bool = True  # segment models: the walking-direction (angle) head
+    pdr_history_s: float = 8.0  # segment models: heading history of the correction head (0: none)
+    pdr_augment_gain: float = 0.0  # segment models: acceleration gain augmentation
     labelled_fraction: float = 0.15
     wifi_max_epochs: int = 300
     seed: int = 0
@@ -158,18 +162,15 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
         timings[name] = round(time.perf_counter() - t, 1)
         return out
 
-    progress(f'[train] deep PDR ({config.pdr_arch}, {config.pdr_input}, '
-             f'{config.pdr_labels} labels)')
     heading = HeadingConfig(config.heading_source, config.heading_blend_tau_s)
-    pdr_cfg = PdrTrainConfig(arch=config.pdr_arch, input=config.pdr_input,
-                             labels=config.pdr_labels, epochs=config.pdr_epochs,
-                             seed=config.seed, window=window, heading=heading,
-                             n_members=config.pdr_members)
-    pdr = deep_pdr or timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg,
-                                                        progress=progress))
     progress(f'[train] classic PDR (Weinberg step length, {heading.source} heading)')
     classic = timed('classic_pdr', lambda: fit_weinberg(
         logs, frame, WeinbergPdrConfig(window=window, heading=heading), progress=progress))
+    progress(f'[train] deep PDR ({config.pdr_arch}, {config.pdr_input}, '
+             f'{config.pdr_labels} labels)')
+    pdr_cfg = pdr_train_config(config, window, heading)
+    pdr = deep_pdr or timed('deep_pdr', lambda: train_pdr(logs, frame, pdr_cfg,
+                                                        progress=progress, step_model=classic))
     progress(f'[train] WiFi VAE ({config.labelled_fraction:.0%} labelled scans)')
     wifi_cfg = WifiTrainConfig(labelled_fraction=config.labelled_fraction, seed=config.seed,
                                max_epochs=config.wifi_max_epochs)
@@ -221,6 +222,18 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
     out = save_bundle(out_dir, manifest, components)
     progress(f'[train] wrote {out} in {timings["total"]:.0f} s ({timings})')
     return out
+
+
+def pdr_train_config(config: TrainConfig, window: WindowConfig = WindowConfig(),
+                     heading: HeadingConfig | None = None) -> PdrTrainConfig:
+    """The deep PDR's training settings of a bundle's TrainConfig."""
+    heading = heading or HeadingConfig(config.heading_source, config.heading_blend_tau_s)
+    return PdrTrainConfig(arch=config.pdr_arch, input=config.pdr_input,
+                          labels=config.pdr_labels, epochs=config.pdr_epochs,
+                          seed=config.seed, window=window, heading=heading,
+                          n_members=config.pdr_members, output=config.pdr_output,
+                          sideways=config.pdr_sideways, history_s=config.pdr_history_s,
+                          augment_gain=config.pdr_augment_gain)
 
 
 def _jsonable(obj):

@@ -1,9 +1,17 @@
 """Deep PDR at run time: the trained network, loaded once, one window at a time.
 
-The network (`core.pdr.models`) maps the heading-frame features of a window
-(`core.pdr.features`) to the stride's displacement (forward, left) and walking/still logits;
-the predictor rotates the displacement back into map axes with the window's phone heading plus
-the fitted offset. Training lives in `offline.pdr_training`.
+Two kinds of models (the meta's `labels`):
+- step-label models ('steps' | 'constant', the paper's scheme): the network (`core.pdr.models`
+  PdrCnn / PdrBiLstm) maps the heading-frame features of a window (`core.pdr.features`) to the
+  stride's displacement (forward, left) and walking/still logits; the displacement is rotated
+  into map axes with the window's phone heading plus the fitted offset.
+- segment models ('segments', `SegmentPdrNet`): trained so that their displacements summed over
+  each landmark-to-landmark segment equal the segment (offline.pdr_training). The network gives
+  a gain on the classic Weinberg step length of the window (or the stride length itself), the
+  walking direction relative to the tracked phone heading and a heading correction from the
+  stream's recent heading cues (`HeadingHistory`); `segment_motion` turns them into the step,
+  the same function at training and at run time.
+Training lives in `offline.pdr_training`.
 """
 
 from __future__ import annotations
@@ -14,14 +22,29 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ipin_loc_nodes.core.pdr.features import FEATURES, pdr_features
+from ipin_loc_nodes.core.pdr.features import (
+    FEATURES,
+    HEADING_HISTORY,
+    SIDE,
+    HeadingHistory,
+    pdr_features,
+    side_features,
+)
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
-from ipin_loc_nodes.core.pdr.models import build_model
+from ipin_loc_nodes.core.pdr.models import build_model, build_segment_model
+from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
 from ipin_loc_nodes.core.types import PdrStep
 from ipin_loc_nodes.core.windows import ImuWindow, WindowConfig
 
-META_VERSION = 1  # of the deep PDR's component metadata
+META_VERSION = 2  # of the deep PDR's component metadata (1: step-label models only)
 MEMBER_PREFIX = 'm'  # an ensemble's state dict: member i's weights under 'm<i>.'
+SEGMENT_LABELS = 'segments'
+# Bounds of the segment model's heads (each a tanh/sigmoid of the raw output).
+GAIN_MAX_LOG = 0.5  # gain on the Weinberg length in [exp(-0.5), exp(0.5)] = [0.61, 1.65]
+DIRECT_MAX_M = 1.5  # output 'direct': at most 1.5 m per 0.5 s stride (3 m/s)
+ANGLE_MAX_RAD = 0.35  # walking direction relative to the phone heading: within 20 degrees
+CORRECTION_MAX_RAD = 0.5  # heading correction from the history: within 29 degrees
+MIN_VAR = 1e-4  # m^2 per axis and step: no step is exact
 
 
 def model_input(x: torch.Tensor, kind: str, eps: float) -> torch.Tensor:
@@ -30,6 +53,20 @@ def model_input(x: torch.Tensor, kind: str, eps: float) -> torch.Tensor:
     if kind == 'rp':
         return (torch.abs(x[..., :, None] - x[..., None, :]) <= eps).float()
     return x
+
+
+def segment_motion(gain, angle, correction, logits, step_length, heading, output: str, lib):
+    """The segment model's raw heads -> (dx, dy, forward length, P(walking), yaw) per window,
+    for numpy (`lib=np`, run time) or torch (`lib=torch`, training) arrays alike. `heading`:
+    the tracked phone heading plus the fitted offset (rad); `step_length`: the classic
+    Weinberg length of the window (m, output 'gain')."""
+    p_walk = 1.0 / (1.0 + lib.exp(logits[..., 0] - logits[..., 1]))
+    if output == 'gain':
+        forward = step_length * lib.exp(GAIN_MAX_LOG * lib.tanh(gain))
+    else:
+        forward = DIRECT_MAX_M * p_walk / (1.0 + lib.exp(-gain))
+    yaw = heading + ANGLE_MAX_RAD * lib.tanh(angle) + CORRECTION_MAX_RAD * lib.tanh(correction)
+    return forward * lib.cos(yaw), forward * lib.sin(yaw), forward, p_walk, yaw
 
 
 @dataclass
@@ -45,16 +82,31 @@ class PdrModel:
 
 _META_KEYS = ('arch', 'input', 'in_channels', 'window', 'feature_mean', 'feature_std',
               'heading_offset', 'var_walk', 'var_still', 'rp_eps', 'gate_still')
+_SEGMENT_META_KEYS = ('arch', 'in_channels', 'window', 'feature_mean', 'feature_std',
+                      'side_mean', 'side_std', 'heading_offset', 'output', 'step_model',
+                      'history_len', 'var_per_m')
+
+
+def is_segment_model(meta: dict) -> bool:
+    return meta.get('labels') == SEGMENT_LABELS
 
 
 def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
     """A PdrModel from saved parts; checks that the weights fit the described network."""
-    missing = [k for k in _META_KEYS if k not in meta]
+    keys = _SEGMENT_META_KEYS if is_segment_model(meta) else _META_KEYS
+    missing = [k for k in keys if k not in meta]
     if missing or meta.get('kind', 'deep_pdr') != 'deep_pdr':
         raise ValueError(f'not a deep PDR model (meta lacks {missing})')
     if meta.get('features', FEATURES) != FEATURES:
         raise ValueError(f'deep PDR model built for features {meta["features"]!r}, this code '
                          f'computes {FEATURES!r}: retrain it')
+    if is_segment_model(meta):
+        for name, have, want in (('side', meta.get('side', list(SIDE)), list(SIDE)),
+                                 ('history', meta.get('history', list(HEADING_HISTORY)),
+                                  list(HEADING_HISTORY))):
+            if list(have) != want:
+                raise ValueError(f'deep PDR model built for {name} inputs {have!r}, this code '
+                                 f'computes {want!r}: retrain it')
     _build_members(meta, state_dict)  # strict: raises on mismatched weights
     return PdrModel(state_dict=dict(state_dict), meta=dict(meta))
 
@@ -71,11 +123,21 @@ def member_states(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[dict]
     return out
 
 
+def build_network(meta: dict) -> torch.nn.Module:
+    """The (untrained) network the meta describes."""
+    n_samples = WindowConfig(**meta['window']).n_samples
+    if is_segment_model(meta):
+        hist = int(meta['history_len'])
+        return build_segment_model(meta['arch'], int(meta['in_channels']), n_samples,
+                                   len(meta['side_mean']),
+                                   (hist, len(HEADING_HISTORY)) if hist else None)
+    return build_model(meta['arch'], meta['input'], int(meta['in_channels']), n_samples)
+
+
 def _build_members(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[torch.nn.Module]:
     nets = []
     for state in member_states(meta, state_dict):
-        net = build_model(meta['arch'], meta['input'], int(meta['in_channels']),
-                          WindowConfig(**meta['window']).n_samples)
+        net = build_network(meta)
         net.load_state_dict(state)
         net.eval()
         nets.append(net)
@@ -98,6 +160,13 @@ class PdrPredictor:
         self._norms = [(np.asarray(m['feature_mean'], np.float32)[:, None],
                         np.asarray(m['feature_std'], np.float32)[:, None]) for m in norms]
         self.heading_offset = float(meta['heading_offset'])
+        self.segment = is_segment_model(meta)
+        if self.segment:
+            self._side_norms = [(np.asarray(m['side_mean'], np.float32),
+                                 np.asarray(m['side_std'], np.float32)) for m in norms]
+            self.steps = WeinbergPdr(WeinbergPdrConfig.from_dict(meta['step_model']))
+            self.history_len = int(meta['history_len'])
+            self.sideways = bool(meta.get('sideways', True))
 
     def check(self, window_data: np.ndarray) -> np.ndarray:
         """The window as float32; ValueError when it does not fit the model or is not finite."""
@@ -109,9 +178,13 @@ class PdrPredictor:
             raise ValueError('window data has non-finite values (no AHRS orientation?)')
         return data
 
-    def predict(self, window_data: np.ndarray, heading: float | None = None) -> PdrStep:
+    def predict(self, window_data: np.ndarray, heading: float | None = None,
+                history: np.ndarray | None = None) -> PdrStep:
         """The stride's step; `heading` (rad): the phone heading to rotate it with (a
-        `core.pdr.heading.HeadingTracker`'s), default the window's AHRS heading."""
+        `core.pdr.heading.HeadingTracker`'s), default the window's AHRS heading; `history`:
+        the stream's `HeadingHistory` rows (segment models with a heading-correction head)."""
+        if self.segment:
+            return self.predict_segment(window_data, heading, history)[0]
         data = self.check(window_data)
         feats, h = pdr_features(data, self._stride_n)
         if heading is not None:
@@ -132,6 +205,42 @@ class PdrPredictor:
         return PdrStep(dx=c * fwd - s * left, dy=s * fwd + c * left, walking_prob=p_walk,
                        var=float(var))
 
+    def predict_segment(self, window_data: np.ndarray, heading: float | None = None,
+                        history: np.ndarray | None = None) -> tuple[PdrStep, float]:
+        """A segment model's step and its walking direction (yaw, rad, map frame)."""
+        data = self.check(window_data)
+        feats, h = pdr_features(data, self._stride_n)
+        if heading is not None:
+            h = float(heading)
+        n_steps, units = self.steps.step_units(data)
+        side = side_features(data, units, n_steps)
+        length = self.steps.config.k_weinberg * units
+        hist = None
+        if self.history_len:
+            if history is None:
+                raise ValueError('this deep PDR model needs the heading history of its stream '
+                                 '(core.pdr.predictor.StreamingDeepPdr)')
+            hist = torch.from_numpy(np.asarray(history, np.float32))[None]
+        dx = dy = p_walk = 0.0
+        yaw = []
+        with torch.inference_mode():
+            for net, (mean, std), (s_mean, s_std) in zip(self.nets, self._norms,
+                                                          self._side_norms):
+                xn = torch.from_numpy(((feats - mean) / std).astype(np.float32))[None]
+                sn = torch.from_numpy(((side - s_mean) / s_std).astype(np.float32))[None]
+                gain, angle, corr, logits = net(xn, sn, hist)
+                mx, my, _, p, y = segment_motion(
+                    float(gain[0]), float(angle[0]) if self.sideways else 0.0, float(corr[0]),
+                    np.asarray(logits[0], np.float64), length, h + self.heading_offset,
+                    self.meta['output'], np)
+                dx += float(mx) / len(self.nets)
+                dy += float(my) / len(self.nets)
+                p_walk += float(p) / len(self.nets)
+                yaw.append(float(y))
+        var = self.meta['var_per_m'] * math.hypot(dx, dy) + MIN_VAR
+        yaw_mean = float(np.angle(np.sum(np.exp(1j * np.asarray(yaw)))))
+        return PdrStep(dx=dx, dy=dy, walking_prob=p_walk, var=float(var)), yaw_mean
+
     def predict_many(self, windows: list[ImuWindow] | list[np.ndarray]) -> list[PdrStep]:
         return [self.predict(w.data if isinstance(w, ImuWindow) else w) for w in windows]
 
@@ -146,14 +255,27 @@ class PdrPredictor:
         n = self.window.n_samples
         return HeadingTracker(config, self.window, n - self._stride_n, n)
 
+    def heading_history(self) -> HeadingHistory | None:
+        """A fresh per-log heading history (None: the model has no heading-correction head)."""
+        if not (self.segment and self.history_len):
+            return None
+        n = self.window.n_samples
+        return HeadingHistory(self.history_len, self.window.stride_s, self.window.rate_hz,
+                              n - self._stride_n, n)
+
 
 class StreamingDeepPdr:
-    """The deep PDR of one log: the shared predictor plus the log's heading tracker."""
+    """The deep PDR of one log: the shared predictor plus the log's heading tracker and
+    heading history."""
 
     def __init__(self, predictor: PdrPredictor, heading: HeadingConfig | None = None) -> None:
         self.predictor = predictor
         self.tracker = predictor.heading_tracker(heading)
+        self.history = predictor.heading_history()
 
     def step(self, window: ImuWindow) -> PdrStep:
-        data = self.predictor.check(window.data)  # a rejected window leaves the tracker alone
-        return self.predictor.predict(data, self.tracker.update(window.t_end, data))
+        data = self.predictor.check(window.data)  # a rejected window leaves the state alone
+        heading = self.tracker.update(window.t_end, data)
+        history = None if self.history is None else self.history.update(window.t_end, data,
+                                                                         heading)
+        return self.predictor.predict(data, heading, history)
