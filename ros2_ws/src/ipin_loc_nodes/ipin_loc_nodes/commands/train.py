@@ -18,8 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'better one on the validation split)')
     parser.add_argument('--input', choices=('raw', 'rp'), default='raw',
                         help='PDR input: raw window or recurrence plots (default raw)')
-    parser.add_argument('--labels', choices=('steps', 'constant'), default='steps',
-                        help='pseudo labels: speed following detected steps, or constant')
+    parser.add_argument('--labels', choices=('segments', 'steps', 'constant'),
+                        default='segments',
+                        help='deep PDR supervision: segments (the displacements summed over '
+                        'each landmark-to-landmark segment must equal it; default), or the '
+                        "paper's per-window pseudo labels: speed following detected steps, or "
+                        'constant speed')
     parser.add_argument('--labelled-fraction', type=float, default=0.15, metavar='F',
                         help='fraction of WiFi scans whose position the VAE may use (0.15)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
@@ -30,10 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--heading', choices=('gyro', 'ahrs'), default='gyro',
                         help="both PDRs' phone heading: the gyroscope yaw blended toward the "
                         'AHRS yaw (default), or the AHRS yaw alone')
-    parser.add_argument('--default-pdr', choices=('weinberg', 'deep'), default='weinberg',
-                        help='the PDR the graph and run --batch use (default weinberg, the '
-                        'better one inside the full system on the validation split; the deep '
-                        "PDR stays in the bundle: deep_pdr's parameter pdr:=deep)")
+    parser.add_argument('--default-pdr', choices=('deep', 'weinberg'), default='deep',
+                        help='the PDR the graph and run --batch use (default deep, the better '
+                        'one inside the full system on the validation split; Weinberg stays '
+                        "in the bundle: deep_pdr's parameter pdr:=weinberg)")
     parser.add_argument('--exclude', nargs='*', default=[], metavar='PATTERN',
                         help='leave out logs whose file name contains PATTERN '
                         '(e.g. repetition03 for the validation split)')

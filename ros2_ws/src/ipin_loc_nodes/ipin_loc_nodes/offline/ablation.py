@@ -1,8 +1,9 @@
 """The ablation of the paper's Table 1 on a train / validation split of logs.
 
-Trains the base configuration (BiLSTM, raw windows, step-following pseudo labels, WiFi VAE) once,
-retrains only the deep PDR for each PDR variant, runs every configuration through the batch
-pipeline on every validation log, and pools the IPIN errors per row.
+Trains the base configuration (the default: BiLSTM deep PDR on the segment loss, WiFi VAE)
+once, retrains only the deep PDR for each PDR variant (the paper's step pseudo labels among
+them), runs every configuration through the batch pipeline on every validation log, and pools
+the IPIN errors per row.
 """
 
 from __future__ import annotations
@@ -17,14 +18,14 @@ from ipin_loc_nodes.core.pdr.heading import HeadingConfig
 from ipin_loc_nodes.core.windows import WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import SensorLog
 from ipin_loc_nodes.data.model import Model
-from ipin_loc_nodes.data.model_bundle import Bundle, Component, save_bundle
+from ipin_loc_nodes.data.model_bundle import Component, save_bundle
 from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream
 from ipin_loc_nodes.offline.evaluation import pooled, stage_errors
 from ipin_loc_nodes.offline.metrics import ErrorStats
-from ipin_loc_nodes.offline.pdr_training import PdrTrainConfig, train_pdr
+from ipin_loc_nodes.offline.pdr_training import train_pdr
 from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
 from ipin_loc_nodes.offline.plotting import plot_stages
-from ipin_loc_nodes.offline.training import TrainConfig, train_bundle
+from ipin_loc_nodes.offline.training import TrainConfig, pdr_train_config, train_bundle
 
 AHRS = HeadingConfig('ahrs')  # the phone heading of the PDRs before the gyro heading
 
@@ -34,16 +35,24 @@ class Variant:
     """A deep PDR trained differently from the base one."""
 
     name: str
-    arch: str = 'cnn'
+    arch: str = 'bilstm'
     input: str = 'raw'
-    labels: str = 'steps'
+    labels: str = 'segments'
+    output: str = 'gain'
+    history_s: float = 8.0
+    sideways: bool = True
 
 
-BASE = Variant('BiLSTM, raw, step pseudo labels', arch='bilstm')
+BASE = Variant('BiLSTM, segment loss, Weinberg gain + heading heads')
 VARIANTS = (
-    Variant('CNN, raw, step pseudo labels', arch='cnn'),
-    Variant('CNN, recurrence plots, step pseudo labels', arch='cnn', input='rp'),
-    Variant('BiLSTM, raw, constant-speed pseudo labels', arch='bilstm', labels='constant'),
+    Variant('BiLSTM, step pseudo labels (the paper)', labels='steps'),
+    Variant('BiLSTM, constant-speed pseudo labels', labels='constant'),
+    Variant('CNN, step pseudo labels', arch='cnn', labels='steps'),
+    Variant('CNN, recurrence plots, step pseudo labels', arch='cnn', input='rp', labels='steps'),
+    Variant('CNN, segment loss', arch='cnn'),
+    Variant('BiLSTM, segment loss, direct stride length', output='direct'),
+    Variant('BiLSTM, segment loss, no heading-correction head', history_s=0.0),
+    Variant('BiLSTM, segment loss, no walking-direction head', sideways=False),
 )
 
 
@@ -54,22 +63,23 @@ class AblationRow:
     stats: ErrorStats
 
 
-def _variant_bundle(base: Bundle, out_dir: Path, train_logs: list[SensorLog], v: Variant,
+def _variant_bundle(model: Model, out_dir: Path, train_logs: list[SensorLog], v: Variant,
                     config: TrainConfig, progress) -> Path:
+    base = model.bundle
     progress(f'[ablate] training deep PDR variant: {v.name}')
-    model = train_pdr(train_logs, base.frame,
-                      PdrTrainConfig(arch=v.arch, input=v.input, labels=v.labels,
-                                     epochs=config.pdr_epochs, seed=config.seed,
-                                     heading=HeadingConfig(config.heading_source,
-                                                           config.heading_blend_tau_s),
-                                     n_members=config.pdr_members),
-                      progress=progress)
+    pdr_config = dataclasses.replace(
+        pdr_train_config(config), arch=v.arch, input=v.input, labels=v.labels, output=v.output,
+        history_s=v.history_s, sideways=v.sideways)
+    pdr = train_pdr(train_logs, base.frame, pdr_config, progress=progress,
+                    step_model=model.weinberg_config())
     comps = dict(base.components)
-    comps['pdr'] = Component(*model.model_state())
+    comps['pdr'] = Component(*pdr.model_state())
     manifest = {k: v_ for k, v_ in base.manifest.items()
                 if k not in ('components', 'format_version', 'created_utc')}
     manifest['train_config'] = {**manifest.get('train_config', {}),
-                                'pdr_arch': v.arch, 'pdr_input': v.input, 'pdr_labels': v.labels}
+                                'pdr_arch': v.arch, 'pdr_input': v.input, 'pdr_labels': v.labels,
+                                'pdr_output': v.output, 'pdr_history_s': v.history_s,
+                                'pdr_sideways': v.sideways}
     return save_bundle(out_dir, manifest, comps)
 
 
@@ -117,7 +127,8 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     started = time.perf_counter()
     base_dir = out / 'model_base'
     config = dataclasses.replace(config, pdr_arch=BASE.arch, pdr_input=BASE.input,
-                                 pdr_labels=BASE.labels)
+                                 pdr_labels=BASE.labels, pdr_output=BASE.output,
+                                 pdr_history_s=BASE.history_s, pdr_sideways=BASE.sideways)
     train_bundle(train_logs, base_dir, config, progress=progress)
     model = Model.load(base_dir)
     base = model.bundle
@@ -177,7 +188,7 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
         plot_stages(pngs / f'{stem}.png', stem, log, res, errs, base.frame)
 
     for v in VARIANTS:
-        vdir = _variant_bundle(base, out / f'model_{v.arch}_{v.input}_{v.labels}',
+        vdir = _variant_bundle(model, out / f'model_{_slug(v.name)}',
                                train_logs, v, config, progress)
         stats, _, _ = evaluate_logs(Localizer.from_model(Model.load(vdir), 'deep', 'vae'),
                                 val_logs)
@@ -186,6 +197,10 @@ def run_ablation(train_logs: list[SensorLog], val_logs: list[SensorLog], out_dir
     _WINDOWS.clear()
     progress(f'[ablate] done in {time.perf_counter() - started:.0f} s')
     return rows, pngs
+
+
+def _slug(name: str) -> str:
+    return ''.join(c if c.isalnum() else '_' for c in name.lower()).strip('_')
 
 
 def format_rows(rows: list[AblationRow], markdown: bool = True) -> str:

@@ -32,7 +32,7 @@ from ipin_loc_nodes.offline.wifi_training import WifiTrainConfig, fit_knn, train
 class TrainConfig:
     pdr_arch: str = 'bilstm'  # 'cnn' | 'bilstm' (bilstm: best mean on the validation split)
     pdr_input: str = 'raw'  # 'raw' | 'rp'
-    pdr_labels: str = 'steps'  # 'steps' | 'constant'
+    pdr_labels: str = 'segments'  # 'segments' (segment loss) | 'steps' | 'constant' (paper)
     pdr_epochs: int = 30
     pdr_members: int = 1  # deep PDR ensemble: networks averaged (seeds seed + 1000 i)
     pdr_output: str = 'gain'  # segment models: 'gain' on Weinberg's step length | 'direct'
@@ -53,10 +53,10 @@ class TrainConfig:
     heading_source: str = 'gyro'  # both PDRs' phone heading: 'ahrs' | 'gyro' (core.pdr.heading)
     heading_blend_tau_s: float = 2.0  # gyro heading blended toward the AHRS yaw (0: pure gyro)
     heading_map_weight: float = 1.0  # the filter's position-dependent heading correction (0: off)
-    # What the graph and run --batch use: 'deep' | 'weinberg'. Weinberg: inside the full system
-    # it beat the deep PDR on the mean over seeds 0-2 of the validation split (p75 1.63 vs
-    # 1.81 m, benchmarks/eval_heading.py; README), so it is the default, the network selectable.
-    default_pdr: str = 'weinberg'
+    # What the graph and run --batch use: 'deep' | 'weinberg'. The segment-loss deep PDR: on
+    # the validation split, inside the full system, it beat Weinberg on every seed
+    # (benchmarks/eval_pdr.py, README), so it is the default; Weinberg stays selectable.
+    default_pdr: str = 'deep'
 
 
 # Below these a model is trained anyway, with a warning (the validation split has 26 logs,
