@@ -20,10 +20,11 @@ Pure: no rclpy. argparse lives only in `main()` and `add_arguments()`.
 from __future__ import annotations
 
 import argparse
+import bisect
 import heapq
-import itertools
 import json
 import math
+import operator
 import sys
 import time
 from collections.abc import Iterator
@@ -273,9 +274,11 @@ class ChunkConverter:
         self.parser.end_scan()
         return self.take(self.parser.drain(keep=False), final)
 
-    def take(self, part: SensorLog, final: bool = False) -> list[tuple[int, str, bytes]]:
+    def take(self, part: SensorLog, final: bool = False,
+             track: bool = True) -> list[tuple[int, str, bytes]]:
         """What this converter's parser drained -> its messages (feed, or a file read part by
-        part, whose scans need not end with the part)."""
+        part, whose scans need not end with the part). track=False: the stamps and counts of
+        what went out are not kept (a file's conversion does not need them)."""
         acc = np.concatenate([self._acc, part.acce])
         self._gyro = np.concatenate([self._gyro, part.gyro])
         self._ahrs = np.concatenate([self._ahrs, part.ahrs])
@@ -292,9 +295,9 @@ class ChunkConverter:
                                        wifi=part.wifi, posi=part.posi)
         initial = self._landmarks == 0
         self._landmarks += len(part.posi)
-        out = [(ns, topic, bytes(data))
-               for ns, _, topic, data in self._messages.merged(initial=initial)]
-        for ns, topic, _ in out:
+        merged = self._messages.merged(initial=initial)
+        out = [(ns, topic, data if not track else bytes(data)) for ns, _, topic, data in merged]
+        for ns, topic, _ in out if track else ():
             self.first_stamp.setdefault(topic, ns * 1e-9)
             self.last_stamp[topic] = ns * 1e-9
             self.counts[topic] = self.counts.get(topic, 0) + 1
@@ -387,16 +390,15 @@ POSE_TOPICS = tuple((t, m) for t, m, _ in TOPIC_ORDER if t not in SENSOR_TYPES)
 
 class _FileConversion:
     """The parts of one logfile -> the MCAP writer, in the order of one merge of the whole
-    log by (time, topic rank): each part's messages wait in a heap until no later part can
-    bring one before them."""
+    log by (time, topic rank): each part's messages wait until no later part can bring one
+    before them."""
 
     def __init__(self, name: str, writer: Ros2McapWriter, datum: LocalFrame | None) -> None:
         self.converter = ChunkConverter(name, datum)
         self.writer = writer
         self.summary = LogSummary(name)
         self.rank = {topic: i for i, (topic, _, _) in enumerate(TOPIC_ORDER)}
-        self._heap: list[tuple[int, int, int, str, bytes]] = []
-        self._seq = itertools.count()
+        self._pending: list[tuple[int, int, str, bytes]] = []  # (ns, rank, topic, data)
         self._landmarks = False
 
     def add(self, part: SensorLog) -> None:
@@ -411,17 +413,21 @@ class _FileConversion:
                     durability='transient_local' if topic == topics.INITIAL_POSE
                     else 'volatile')])
         self.summary.add(part)
-        self._push(self.converter.take(part))
+        self._push(self.converter.take(part, track=False))
         self._write_before(self._frontier_ns())
 
     def finish(self) -> None:
         """After the last part: the accelerometer samples still held, then every message."""
-        self._push(self.converter.take(SensorLog(path=self.summary.path), final=True))
+        self._push(self.converter.take(SensorLog(path=self.summary.path), final=True,
+                                       track=False))
         self._write_before(None)
 
     def _push(self, messages) -> None:
-        for ns, topic, data in messages:
-            heapq.heappush(self._heap, (ns, self.rank[topic], next(self._seq), topic, data))
+        """A part's messages (in (time, rank) order) beside those still waiting (in order):
+        a stable sort of the two runs is their merge, same-topic ties in arrival order."""
+        rank = self.rank
+        self._pending += [(ns, rank[topic], topic, data) for ns, topic, data in messages]
+        self._pending.sort(key=_TIME_RANK)
 
     def _frontier_ns(self) -> int | None:
         """No later part brings a message stamped before this (ns); None: not known yet."""
@@ -439,11 +445,17 @@ class _FileConversion:
         return seconds_to_ns(quantize_seconds(min(next_t)))
 
     def _write_before(self, frontier_ns: int | None) -> None:
-        """Write the heap's messages stamped before frontier_ns (None: all)."""
-        heap = self._heap
-        while heap and (frontier_ns is None or heap[0][0] < frontier_ns):
-            ns, _, _, topic, data = heapq.heappop(heap)
-            self.writer.write(topic, ns, data)
+        """Write the waiting messages stamped before frontier_ns (None: all)."""
+        pending = self._pending
+        cut = len(pending) if frontier_ns is None else bisect.bisect_left(
+            pending, frontier_ns, key=operator.itemgetter(0))
+        write = self.writer.write
+        for ns, _, topic, data in pending[:cut]:
+            write(topic, ns, data)
+        del pending[:cut]
+
+
+_TIME_RANK = operator.itemgetter(0, 1)
 
 
 def convert_folder(log_dir: str | Path, out_dir: str | Path, datum: LocalFrame | None = None,
