@@ -17,7 +17,8 @@ from std_msgs.msg import Header, String
 
 from ipin_loc_msgs_py import qos, topics
 
-from ipin_loc_nodes.conversions import header
+from ipin_loc_nodes.conversions import header, window_to_msg
+from ipin_loc_nodes.core.windows import ImuWindow
 from ipin_loc_nodes.runtime.process_graph import CONTAINER, ProcessGraph
 
 SCAN = '{"version":1,"stamp":%s,"access_points":[]}'
@@ -72,6 +73,12 @@ def test_hostile_messages_are_counted_drops(ros_env, tiny_bundle):
         window = Image(header=header(200.0, 'phone'), height=16, width=3, encoding='32FC1',
                        step=12, data=np.full(48, np.nan, '<f4').tobytes())
         pubs[topics.IMU_WINDOWS].publish(window)
+        # windows on the stride grid, one of them stamped 1e9 s ahead: the PDR drops that one
+        data = np.zeros((16, 50), np.float32)
+        data[2], data[3], data[15] = 9.8, 9.8, 1.0  # gravity, |a|, quaternion w
+        for k in range(20):
+            t_end = 1e9 if k == 10 else 300.0 + 0.5 * k
+            pubs[topics.IMU_WINDOWS].publish(window_to_msg(ImuWindow(t_end, data), 'phone'))
         for topic in (topics.PDR_POSE, topics.WIFI_POSE, topics.FUSED_POSE):
             pubs[topic].publish(_pose(2**31 - 1, math.inf))
             pubs[topic].publish(_pose(5, math.nan))
@@ -86,12 +93,15 @@ def test_hostile_messages_are_counted_drops(ros_env, tiny_bundle):
                  and dropped('imu_windower', 'glitched_stamp') == 1
                  and dropped('imu_windower', 'imu_malformed') == 1
                  and dropped('deep_pdr', 'window_malformed') == 1
+                 and dropped('deep_pdr', 'glitched_stamp') == 1
                  and dropped('kalman_fusion', 'odom_malformed') == 2
                  and dropped('kalman_fusion', 'wifi_malformed') == 2
                  and dropped('projection', 'pose_malformed') >= 1, 60, 'the drops counted')
         assert dropped('deep_pdr', 'mark_malformed') == len(HOSTILE_MARKS)
         windows = int(harness.diagnostics[name('imu_windower')]['published /imu/windows'])
         assert windows >= 8  # the samples after the glitch made their windows
+        steps = int(harness.diagnostics[name('deep_pdr')].get('published /pdr/pose', 0))
+        assert steps >= 19  # main: every window after the glitch dropped as out of order
         assert graph.dead() == {}, lines[-20:]  # main: the container died at the first scan
         time.sleep(1.5)
         assert graph.dead() == {}
@@ -136,6 +146,29 @@ def test_a_callback_that_raises_is_a_counted_drop_and_nothing_at_shutdown(ros_en
         node.sub.callback(String(data='at shutdown'))
         node.timer.callback()
         assert node.diag.dropped['callback_error'] == 2
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+
+
+def test_a_recording_is_renamed_into_place_when_complete(ros_env, tmp_path):
+    """--record: the MCAP is written under a temporary name; an interrupted run leaves no
+    torn file at the path (main wrote it in place)."""
+    import rclpy
+
+    from ipin_loc_nodes.bag.reader import read_summary
+    from ipin_loc_nodes.bag.recorder import PoseRecorder
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=[])
+    node = rclpy.create_node('recorder_test', context=context)
+    out = tmp_path / 'poses.mcap'
+    try:
+        recorder = PoseRecorder(node, out)
+        assert not out.exists() and len(list(tmp_path.iterdir())) == 1  # the temporary
+        recorder.close()
+        assert [p.name for p in tmp_path.iterdir()] == ['poses.mcap']
+        assert topics.FUSED_POSE in read_summary(out).topics
     finally:
         node.destroy_node()
         context.try_shutdown()

@@ -74,3 +74,16 @@ def test_a_jump_of_a_billion_seconds_costs_no_time():
     windower = WindowBuffer(WindowConfig())
     windows = windows_from_streams(imu, mag, windower=windower)
     assert [w.t_end for w in windows][-1] > 1e9 and windower.skipped_gaps > 1e9
+
+
+@pytest.mark.parametrize('t', [1e12, -1e12, float('nan'), float('inf'), 2.0**31])
+def test_a_time_no_stamp_carries_is_an_error_not_a_wrapped_value(t):
+    """Main: quantize_seconds(1e12) wrapped to a negative time, silently."""
+    from ipin_loc_msgs_py.stamps import StampError, quantize_seconds, seconds_to_stamp
+
+    with pytest.raises(StampError):
+        seconds_to_stamp(t)
+    if not abs(t) < 2.0**33:
+        with pytest.raises(StampError):
+            quantize_seconds(np.array([1.0, t]))
+    assert quantize_seconds(1.0000000004) == 1.0
