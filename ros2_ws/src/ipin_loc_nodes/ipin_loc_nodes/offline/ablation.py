@@ -39,11 +39,11 @@ class Variant:
     input: str = 'raw'
     labels: str = 'segments'
     output: str = 'gain'
-    history_s: float = 8.0
-    sideways: bool = True
+    history_s: float = 0.0
+    sideways: bool = False
 
 
-BASE = Variant('BiLSTM, segment loss, Weinberg gain + heading heads')
+BASE = Variant('BiLSTM, segment loss, gain on the Weinberg step length')
 VARIANTS = (
     Variant('BiLSTM, step pseudo labels (the paper)', labels='steps'),
     Variant('BiLSTM, constant-speed pseudo labels', labels='constant'),
@@ -51,10 +51,10 @@ VARIANTS = (
     Variant('CNN, recurrence plots, step pseudo labels', arch='cnn', input='rp', labels='steps'),
     Variant('CNN, segment loss', arch='cnn'),
     Variant('BiLSTM, segment loss, direct stride length', output='direct'),
-    Variant('BiLSTM, segment loss, no heading-correction head', history_s=0.0),
-    Variant('BiLSTM, segment loss, no walking-direction head', sideways=False),
+    Variant('BiLSTM, segment loss, + walking-direction head', sideways=True),
+    Variant('BiLSTM, segment loss, + heading-correction head (8 s history)', history_s=8.0),
+    Variant('BiLSTM, segment loss, + both heading heads', sideways=True, history_s=8.0),
 )
-
 
 @dataclass
 class AblationRow:

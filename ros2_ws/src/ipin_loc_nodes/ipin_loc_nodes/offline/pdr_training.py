@@ -81,8 +81,11 @@ class PdrTrainConfig:
     labels: str = SEGMENT_LABELS  # 'segments' (segment loss) | 'steps' | 'constant' (paper)
     # --- segment models only ---
     output: str = 'gain'  # 'gain' on the Weinberg step length | 'direct' stride length
-    sideways: bool = True  # the angle head (walking direction relative to the phone heading)
-    history_s: float = 8.0  # causal heading history of the correction head (s); 0: no head
+    # The two heading heads are off by default: on the validation split they bought nothing
+    # inside the full system, and on routes not walked in training (eval_new_routes.py) they
+    # made it worse (README, the ablation's variants).
+    sideways: bool = False  # the angle head (walking direction relative to the phone heading)
+    history_s: float = 0.0  # causal heading history of the correction head (s); 0: no head
     step_weight: float = 0.1  # weight of the step-following stride-length term
     mask_stairs: bool = True  # leave out segments whose landmarks are on different floors
     phone_balance: bool = True  # every phone's logs weigh the same in total

@@ -36,8 +36,8 @@ class TrainConfig:
     pdr_epochs: int = 30
     pdr_members: int = 1  # deep PDR ensemble: networks averaged (seeds seed + 1000 i)
     pdr_output: str = 'gain'  # segment models: 'gain' on Weinberg's step length | 'direct'
-    pdr_sideways: bool = True  # segment models: the walking-direction (angle) head
-    pdr_history_s: float = 8.0  # segment models: heading history of the correction head (0: none)
+    pdr_sideways: bool = False  # segment models: the walking-direction (angle) head
+    pdr_history_s: float = 0.0  # segment models: heading history of the correction head (0: none)
     pdr_augment_gain: float = 0.0  # segment models: acceleration gain augmentation
     labelled_fraction: float = 0.15
     wifi_max_epochs: int = 300
