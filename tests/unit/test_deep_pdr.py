@@ -121,7 +121,7 @@ def test_save_load_round_trip(model, tmp_path):
     assert PdrPredictor(loaded).predict(w) == PdrPredictor(model).predict(w)
     with pytest.raises(ValueError, match='not a deep PDR'):
         load_pdr(state, {'arch': 'cnn'})
-    with pytest.raises(RuntimeError):
+    with pytest.raises(ValueError, match='weights lack'):
         load_pdr({k: v for k, v in list(state.items())[1:]}, meta)
 
 

@@ -10,19 +10,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ipin_loc_msgs_py.frame import LocalFrame
 
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
-from ipin_loc_nodes.core.fusion.heading_map import HeadingMap
 from ipin_loc_nodes.core.pdr.integrator import PdrIntegrator
-from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
-from ipin_loc_nodes.core.projection import PathProjector
-from ipin_loc_nodes.core.wifi.knn import KnnLocator
-from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.core.windows import WindowConfig
 from ipin_loc_nodes.data.model_bundle import MANIFEST, Bundle, BundleError, load_bundle
+
+# Every node imports this module: the parts that need scipy (cKDTree, scipy.signal) or a
+# network are imported where a stage is built, so a node loads only what it runs.
+if TYPE_CHECKING:
+    from ipin_loc_nodes.core.fusion.heading_map import HeadingMap
+    from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig
+    from ipin_loc_nodes.core.projection import PathProjector
+    from ipin_loc_nodes.core.wifi.knn import KnnLocator
+    from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 
 DEFAULT_INTEGRATOR_COV_GROWTH = 0.02
 _SHARED: dict[tuple[Path, int], Model] = {}  # Model.shared
@@ -71,15 +76,16 @@ class Model:
         return PdrIntegrator(cov_growth=self.integrator_cov_growth)
 
     def path_projector(self) -> PathProjector:
+        from ipin_loc_nodes.core.projection import PathProjector  # on purpose (scipy)
+
         return self._build('paths', lambda comp: PathProjector.from_arrays(
             _arrays(comp), **comp.meta.get('config', {})))
 
     def deep_pdr(self):
-        """The deep PDR's predictor (stateless: one instance serves every log)."""
-        # Deferred on purpose: torch loads where a network runs, never in a node without one.
-        from ipin_loc_nodes.core.pdr.predictor import PdrPredictor, load_pdr
+        """The deep PDR's predictor (stateless: one instance serves every log), its network
+        run in numpy (core.nn_infer)."""
+        from ipin_loc_nodes.core.pdr.predictor import PdrPredictor, load_pdr  # on purpose
 
-        single_thread_inference()
         return self._build('pdr', lambda comp: PdrPredictor(load_pdr(comp.state, comp.meta)))
 
     @property
@@ -93,11 +99,12 @@ class Model:
         follows the stream's windows): kind 'deep' or 'weinberg', default `default_pdr`."""
         kind = kind or self.default_pdr
         if kind == 'deep':
-            # Deferred on purpose: torch loads where a network runs.
-            from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr
+            from ipin_loc_nodes.core.pdr.predictor import StreamingDeepPdr  # on purpose
 
             return StreamingDeepPdr(self._shared_deep_pdr)
         if kind == 'weinberg':
+            from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr  # on purpose (scipy)
+
             return WeinbergPdr(self.weinberg_config())
         raise ValueError(f"unknown PDR kind {kind!r} (choose from 'deep', 'weinberg')")
 
@@ -114,6 +121,8 @@ class Model:
         if name not in self.bundle.manifest.get('components', {}):
             return None
 
+        from ipin_loc_nodes.core.fusion.heading_map import HeadingMap  # on purpose (scipy)
+
         def build(comp):
             d = comp.meta.get('heading_map') if pdr == 'deep' else comp.meta['config'].get(
                 'heading_map')
@@ -121,19 +130,26 @@ class Model:
         return self._build(name, build)
 
     def weinberg_config(self) -> WeinbergPdrConfig:
+        from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig  # on purpose (scipy)
+
         return self._build('classic_pdr',
                            lambda comp: WeinbergPdrConfig.from_dict(comp.meta['config']))
 
-    def vae_locator(self, novelty: NoveltyConfig = NoveltyConfig()):
+    def vae_locator(self, novelty: NoveltyConfig | None = None):
         """The VAE locator; `novelty` sets how the scan novelty score (when the bundle has
-        one) inflates or rejects fixes."""
+        one) inflates or rejects fixes (default NoveltyConfig())."""
+        from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig  # on purpose (scipy)
         from ipin_loc_nodes.core.wifi.vae import VaeLocator, load_wifi  # on purpose (torch)
+
+        novelty = NoveltyConfig() if novelty is None else novelty
 
         single_thread_inference()
         return self._build('wifi', lambda comp: VaeLocator(load_wifi(comp.state, comp.meta),
                                                            novelty))
 
     def knn_locator(self) -> KnnLocator:
+        from ipin_loc_nodes.core.wifi.knn import KnnLocator  # on purpose (scipy)
+
         return self._build('knn', lambda comp: KnnLocator.from_arrays(_arrays(comp), comp.meta))
 
     def _build(self, name: str, build):

@@ -3,9 +3,10 @@
 A directory with `manifest.json` (format version, local frame, window config, the JSON metadata
 of every component, training logs with their hashes, validation metrics) and one `<name>.pt` file
 of tensors per component (a state dict, loaded with `torch.load(weights_only=True)`); the
-components without a network also as `<name>.npz` (read with numpy alone; bundles written
-before that still load, through torch). Every failure to load raises `BundleError` naming the
-file, so a node can stop at start-up with it.
+components that run without torch (arrays, and the networks' weights, run in numpy) also as
+`<name>.npz` (read with numpy alone; bundles written before that still load, through torch).
+Every failure to load raises `BundleError` naming the file, so a node can stop at start-up
+with it.
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ class BundleError(RuntimeError):
 
 @dataclass
 class Component:
-    """One trained part: tensors (a state dict) and JSON-able metadata. arrays=True: plain
-    numeric arrays, no network (the kNN fingerprints, the paths): also stored as `<name>.npz`
-    and then read with numpy alone, so a node without a network never imports torch."""
+    """One trained part: tensors (a state dict) and JSON-able metadata. arrays=True: also
+    stored as `<name>.npz` and then read with numpy alone (plain arrays such as the kNN
+    fingerprints and the paths, and the weights of a network that runs in numpy,
+    core.nn_infer), so no node imports torch."""
 
     state: dict[str, Any]
     meta: dict[str, Any]

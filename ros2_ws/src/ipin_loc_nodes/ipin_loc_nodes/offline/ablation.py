@@ -65,7 +65,7 @@ def _variant_bundle(base: Bundle, out_dir: Path, train_logs: list[SensorLog], v:
                                      n_members=config.pdr_members),
                       progress=progress)
     comps = dict(base.components)
-    comps['pdr'] = Component(*model.model_state())
+    comps['pdr'] = Component(*model.model_state(), arrays=True)
     manifest = {k: v_ for k, v_ in base.manifest.items()
                 if k not in ('components', 'format_version', 'created_utc')}
     manifest['train_config'] = {**manifest.get('train_config', {}),

@@ -192,7 +192,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
 
     knn_arrays, knn_meta = knn.to_arrays()
     components = {
-        'pdr': Component(*pdr.model_state()),
+        'pdr': Component(*pdr.model_state(), arrays=True),  # run time reads the .npz
         'classic_pdr': Component({}, {'kind': 'classic_pdr', 'config': classic.to_dict()},
                                  arrays=True),
         'wifi': Component(*wifi.model_state()),

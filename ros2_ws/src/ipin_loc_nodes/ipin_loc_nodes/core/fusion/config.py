@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-
-from scipy.stats import chi2
 
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
 from ipin_loc_nodes.core.settings import setting
@@ -101,4 +100,6 @@ class FusionConfig:
 
     @property
     def gate_chi2(self) -> float:
-        return float(chi2.ppf(self.gate_probability, DIM_Z))
+        """The chi-square quantile of gate_probability for DIM_Z = 2 degrees of freedom, in
+        closed form (the 2-dof chi-square is an exponential of mean 2): -2 ln(1 - p)."""
+        return -2.0 * math.log1p(-self.gate_probability)

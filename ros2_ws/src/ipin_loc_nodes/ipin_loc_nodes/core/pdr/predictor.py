@@ -3,7 +3,8 @@
 The network (`core.pdr.models`) maps the heading-frame features of a window
 (`core.pdr.features`) to the stride's displacement (forward, left) and walking/still logits;
 the predictor rotates the displacement back into map axes with the window's phone heading plus
-the fitted offset. Training lives in `offline.pdr_training`.
+the fitted offset. It runs the network's numpy twin (core.nn_infer): torch is for training
+(`offline.pdr_training`), never imported at run time.
 """
 
 from __future__ import annotations
@@ -12,11 +13,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
+from ipin_loc_nodes.core import nn_infer
 from ipin_loc_nodes.core.pdr.features import FEATURES, pdr_features
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
-from ipin_loc_nodes.core.pdr.models import build_model
 from ipin_loc_nodes.core.types import PdrStep
 from ipin_loc_nodes.core.windows import ImuWindow, WindowConfig
 
@@ -24,22 +24,28 @@ META_VERSION = 1  # of the deep PDR's component metadata
 MEMBER_PREFIX = 'm'  # an ensemble's state dict: member i's weights under 'm<i>.'
 
 
-def model_input(x: torch.Tensor, kind: str, eps: float) -> torch.Tensor:
-    """Normalised features (B, C, n) -> network input: as is, or recurrence plots (B, C, n, n)
-    (the same as core.windows.recurrence_plots with mean 0, std 1)."""
+def model_input(x, kind: str, eps: float):
+    """Normalised features (B, C, n), a torch tensor (training) -> network input: as is, or
+    recurrence plots (B, C, n, n) (the same as core.windows.recurrence_plots with mean 0, std
+    1; at run time core.nn_infer.recurrence_plots)."""
     if kind == 'rp':
-        return (torch.abs(x[..., :, None] - x[..., None, :]) <= eps).float()
+        return ((x[..., :, None] - x[..., None, :]).abs() <= eps).float()
     return x
+
+
+def numpy_input(x: np.ndarray, kind: str, eps: float) -> np.ndarray:
+    """model_input for the numpy twin: float32 features (B, C, n) -> its input."""
+    return nn_infer.recurrence_plots(x, eps) if kind == 'rp' else x
 
 
 @dataclass
 class PdrModel:
     """Trained weights plus everything needed to use them (JSON-able meta)."""
 
-    state_dict: dict[str, torch.Tensor]
+    state_dict: dict  # name -> torch tensor (training) or numpy array (a bundle's .npz)
     meta: dict = field(default_factory=dict)
 
-    def model_state(self) -> tuple[dict[str, torch.Tensor], dict]:
+    def model_state(self) -> tuple[dict, dict]:
         return self.state_dict, self.meta
 
 
@@ -47,8 +53,9 @@ _META_KEYS = ('arch', 'input', 'in_channels', 'window', 'feature_mean', 'feature
               'heading_offset', 'var_walk', 'var_still', 'rp_eps', 'gate_still')
 
 
-def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
-    """A PdrModel from saved parts; checks that the weights fit the described network."""
+def load_pdr(state_dict: dict, meta: dict) -> PdrModel:
+    """A PdrModel from saved parts; checks that the weights fit the described network
+    (ValueError naming what does not)."""
     missing = [k for k in _META_KEYS if k not in meta]
     if missing or meta.get('kind', 'deep_pdr') != 'deep_pdr':
         raise ValueError(f'not a deep PDR model (meta lacks {missing})')
@@ -59,7 +66,7 @@ def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
     return PdrModel(state_dict=dict(state_dict), meta=dict(meta))
 
 
-def member_states(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[dict]:
+def member_states(meta: dict, state_dict: dict) -> list[dict]:
     """The state dict of each network of the (ensemble) model."""
     n = int(meta.get('n_members', 1))
     if n == 1:
@@ -71,19 +78,25 @@ def member_states(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[dict]
     return out
 
 
-def _build_members(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[torch.nn.Module]:
+def _build_members(meta: dict, state_dict: dict) -> list[nn_infer.PdrNet]:
+    """The numpy twin of each member's network, its weights checked by a first forward pass
+    on a window of the described shape."""
     nets = []
+    n, channels = WindowConfig(**meta['window']).n_samples, int(meta['in_channels'])
+    probe = numpy_input(np.zeros((1, channels, n), np.float32), meta['input'], meta['rp_eps'])
     for state in member_states(meta, state_dict):
-        net = build_model(meta['arch'], meta['input'], int(meta['in_channels']),
-                          WindowConfig(**meta['window']).n_samples)
-        net.load_state_dict(state)
-        net.eval()
+        net = nn_infer.pdr_net(meta['arch'], meta['input'], state)
+        try:
+            net(probe)
+        except ValueError as exc:  # numpy's 'shapes ... not aligned' and the like
+            raise ValueError(f'deep PDR weights do not fit {channels} x {n} windows: '
+                             f'{exc}') from None
         nets.append(net)
     return nets
 
 
 class PdrPredictor:
-    """Loads the weights once and predicts one window at a time (CPU, inference mode).
+    """Loads the weights once and predicts one window at a time (the numpy twin).
 
     `predict_many` is a loop over `predict`, so the batch path gives bit for bit what the node
     gives (a batched forward pass may round differently)."""
@@ -117,13 +130,12 @@ class PdrPredictor:
         if heading is not None:
             h = float(heading)
         fwd = left = p_walk = 0.0
-        with torch.inference_mode():  # the ensemble's mean displacement and P(walking)
-            for net, (mean, std) in zip(self.nets, self._norms):
-                xn = torch.from_numpy(((feats - mean) / std).astype(np.float32))[None]
-                d_hat, logits = net(model_input(xn, self.meta['input'], self.meta['rp_eps']))
-                p_walk += float(torch.softmax(logits, dim=1)[0, 1]) / len(self.nets)
-                fwd += float(d_hat[0, 0]) / len(self.nets)
-                left += float(d_hat[0, 1]) / len(self.nets)
+        for net, (mean, std) in zip(self.nets, self._norms):  # the ensemble's mean
+            xn = ((feats - mean) / std).astype(np.float32)[None]  # displacement and P(walking)
+            d_hat, logits = net(numpy_input(xn, self.meta['input'], self.meta['rp_eps']))
+            p_walk += float(nn_infer.softmax(logits, axis=1)[0, 1]) / len(self.nets)
+            fwd += float(d_hat[0, 0]) / len(self.nets)
+            left += float(d_hat[0, 1]) / len(self.nets)
         if self.meta['gate_still'] and p_walk < 0.5:
             fwd = left = 0.0
         yaw = h + self.heading_offset

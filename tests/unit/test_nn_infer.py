@@ -1,0 +1,212 @@
+"""The numpy twins of the networks (core.nn_infer) equal torch within 1e-6 on every window:
+each layer, every architecture `core.pdr.models.build_model` makes (random weights, synthetic
+and real windows), the predictor end to end; a twin that misses a layer fails at load."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from ipin_loc_nodes.core import nn_infer
+from ipin_loc_nodes.core.pdr.features import N_FEATURES, pdr_features
+from ipin_loc_nodes.core.pdr.models import ARCHS, INPUTS, build_model
+from ipin_loc_nodes.core.pdr.predictor import (
+    PdrModel,
+    PdrPredictor,
+    load_pdr,
+    model_input,
+    numpy_input,
+)
+from ipin_loc_nodes.core.windows import WindowConfig, windows_from_streams
+from ipin_loc_nodes.data.getsensordata import parse_logfile
+from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream
+
+TOL = 1e-6
+WINDOW = WindowConfig()
+N = WINDOW.n_samples
+STRIDE_N = int(round(WINDOW.stride_s * WINDOW.rate_hz))
+
+
+def _buildable() -> list[tuple[str, str]]:
+    """Every (arch, input) build_model accepts: a new one without a numpy twin fails below."""
+    out = []
+    for arch, kind in itertools.product(ARCHS, INPUTS):
+        try:
+            build_model(arch, kind, N_FEATURES, N)
+        except ValueError:
+            continue
+        out.append((arch, kind))
+    return out
+
+
+ARCHITECTURES = _buildable()
+
+
+@pytest.fixture(autouse=True, scope='module')
+def one_torch_thread():
+    """torch's reference on one thread, as the run time ran it (two threads on a busy
+    two-core machine spin against numpy's BLAS)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _numpy_state(net: nn.Module) -> dict[str, np.ndarray]:
+    return {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}
+
+
+def _torch_outputs(net: nn.Module, x: np.ndarray, kind: str) -> list[np.ndarray]:
+    with torch.inference_mode():
+        out = net(model_input(torch.from_numpy(x), kind, 0.5))
+    return [o.double().numpy() for o in out]
+
+
+def _assert_twin_equal(net: nn.Module, arch: str, kind: str, x: np.ndarray) -> None:
+    twin = nn_infer.pdr_net(arch, kind, _numpy_state(net))
+    ref = _torch_outputs(net, x, kind)
+    got = twin(numpy_input(x, kind, 0.5))
+    assert len(got) == len(ref), 'the twin has other heads than the torch network'
+    for r, g in zip(ref, got):
+        assert g.shape == r.shape
+        assert np.max(np.abs(g - r)) <= TOL
+
+
+def _synthetic_features(n: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).normal(0.0, 1.0, (n, N_FEATURES, N)).astype(np.float32)
+
+
+@pytest.fixture(scope='module')
+def real_features(real_logs_dir: Path) -> np.ndarray:
+    """Every window of one validation log, as the network sees it (normalised features)."""
+    log = parse_logfile(sorted(real_logs_dir.glob('*repetition03.txt'))[0])
+    windows = windows_from_streams(imu_stream(log), mag_stream(log), WINDOW)
+    feats = np.stack([pdr_features(w.data, STRIDE_N)[0] for w in windows]).astype(np.float32)
+    mean, std = feats.mean(axis=(0, 2), keepdims=True), feats.std(axis=(0, 2), keepdims=True)
+    return ((feats - mean) / std).astype(np.float32)
+
+
+def test_every_architecture_of_build_model_is_listed():
+    assert {arch for arch, _ in ARCHITECTURES} == set(ARCHS)
+    assert ('cnn', 'raw') in ARCHITECTURES and ('cnn', 'rp') in ARCHITECTURES
+
+
+@pytest.mark.parametrize('arch,kind', ARCHITECTURES)
+@pytest.mark.parametrize('seed', [0, 1])
+def test_twin_equals_torch_on_random_weights(arch, kind, seed):
+    torch.manual_seed(seed)
+    net = build_model(arch, kind, N_FEATURES, N).eval()
+    x = _synthetic_features(16, seed)
+    _assert_twin_equal(net, arch, kind, x)  # a batch
+    for window in x[:4]:  # one window at a time, as the predictor runs it
+        _assert_twin_equal(net, arch, kind, window[None])
+
+
+@pytest.mark.parametrize('arch,kind', ARCHITECTURES)
+def test_twin_equals_torch_on_every_real_window(arch, kind, real_features):
+    torch.manual_seed(7)
+    net = build_model(arch, kind, N_FEATURES, N).eval()
+    twin = nn_infer.pdr_net(arch, kind, _numpy_state(net))
+    worst = 0.0
+    for window in real_features:
+        x = window[None]
+        ref = _torch_outputs(net, x, kind)
+        got = twin(numpy_input(x, kind, 0.5))
+        worst = max(worst, *(float(np.max(np.abs(g - r))) for r, g in zip(ref, got)))
+    assert worst <= TOL, f'{len(real_features)} windows, worst |numpy - torch| {worst:.2e}'
+
+
+@pytest.mark.parametrize('bidirectional', [False, True])
+def test_lstm_equals_torch(bidirectional):
+    torch.manual_seed(3)
+    lstm = nn.LSTM(5, 7, batch_first=True, bidirectional=bidirectional).eval()
+    x = np.random.default_rng(3).normal(0, 2.0, (3, 11, 5)).astype(np.float32)
+    with torch.inference_mode():
+        ref = lstm(torch.from_numpy(x))[0].double().numpy()
+    state = nn_infer.StateDict({f'lstm.{k}': v for k, v in lstm.state_dict().items()})
+    got = nn_infer.Lstm(state, 'lstm')(x.astype(np.float64))
+    assert got.shape == ref.shape == (3, 11, 7 * (2 if bidirectional else 1))
+    assert np.max(np.abs(got - ref)) <= TOL
+
+
+@pytest.mark.parametrize('nd,kernel,padding,size', [(1, 5, 2, 23), (1, 3, 0, 9), (2, 3, 1, 13),
+                                                     (2, 5, 2, 8)])
+def test_conv_and_pool_equal_torch(nd, kernel, padding, size):
+    torch.manual_seed(nd * 10 + kernel)
+    conv = (nn.Conv1d if nd == 1 else nn.Conv2d)(4, 6, kernel, padding=padding).eval()
+    pool = (nn.MaxPool1d if nd == 1 else nn.MaxPool2d)(2)
+    x = np.random.default_rng(kernel).normal(0, 1, (2, 4, *([size] * nd))).astype(np.float32)
+    with torch.inference_mode():
+        ref = pool(torch.relu(conv(torch.from_numpy(x)))).double().numpy()
+    state = nn_infer.StateDict({f'c.{k}': v for k, v in conv.state_dict().items()})
+    got = nn_infer.MaxPool(2, nd)(nn_infer.relu(nn_infer.Conv(state, 'c', padding)(
+        x.astype(np.float64))))
+    assert got.shape == ref.shape
+    assert np.max(np.abs(got - ref)) <= TOL
+
+
+def test_elu_and_softmax_equal_torch():
+    x = np.linspace(-8, 8, 101).reshape(-1, 1) * np.ones((1, 3)) + np.arange(3)
+    assert np.max(np.abs(nn_infer.elu(x) - nn.functional.elu(torch.from_numpy(x)).numpy())) \
+        <= 1e-12
+    assert np.max(np.abs(nn_infer.softmax(x, axis=1)
+                         - torch.softmax(torch.from_numpy(x), dim=1).numpy())) <= 1e-12
+
+
+def test_a_changed_network_fails_at_load():
+    torch.manual_seed(0)
+    state = _numpy_state(build_model('cnn', 'raw', N_FEATURES, N))
+    with pytest.raises(ValueError, match=r"\['extra.weight'\] are not used by its numpy twin"):
+        nn_infer.pdr_net('cnn', 'raw', {**state, 'extra.weight': np.zeros((2, 2))})
+    with pytest.raises(ValueError, match="weights lack 'disp.bias'"):
+        nn_infer.pdr_net('cnn', 'raw', {k: v for k, v in state.items() if k != 'disp.bias'})
+    with pytest.raises(ValueError, match='no numpy twin'):
+        nn_infer.pdr_net('transformer', 'raw', state)
+
+
+def _random_pdr_model(arch: str, kind: str, seed: int) -> PdrModel:
+    torch.manual_seed(seed)
+    net = build_model(arch, kind, N_FEATURES, N).eval()
+    rng = np.random.default_rng(seed)
+    meta = {'arch': arch, 'input': kind, 'in_channels': N_FEATURES,
+            'window': WINDOW.__dict__, 'rp_eps': 0.5, 'gate_still': False,
+            'feature_mean': rng.normal(0, 0.1, N_FEATURES).tolist(),
+            'feature_std': rng.uniform(0.5, 2.0, N_FEATURES).tolist(),
+            'heading_offset': 0.1, 'var_walk': 0.01, 'var_still': 0.001}
+    return PdrModel(state_dict=dict(net.state_dict()), meta=meta), net
+
+
+def _torch_step(net: nn.Module, model: PdrModel, data: np.ndarray) -> tuple[float, ...]:
+    """What the predictor computed with torch before its numpy twin (fwd, left, P(walk))."""
+    meta = model.meta
+    feats, _ = pdr_features(data, STRIDE_N)
+    mean = np.asarray(meta['feature_mean'], np.float32)[:, None]
+    std = np.asarray(meta['feature_std'], np.float32)[:, None]
+    x = torch.from_numpy(((feats - mean) / std).astype(np.float32))[None]
+    with torch.inference_mode():
+        d_hat, logits = net(model_input(x, meta['input'], meta['rp_eps']))
+    return float(d_hat[0, 0]), float(d_hat[0, 1]), float(torch.softmax(logits, dim=1)[0, 1])
+
+
+@pytest.mark.parametrize('arch,kind', ARCHITECTURES)
+def test_predictor_equals_its_torch_computation(arch, kind):
+    model, net = _random_pdr_model(arch, kind, 5)
+    predictor = PdrPredictor(load_pdr(model.state_dict, model.meta))
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        data = rng.normal(0, 1, (16, N)).astype(np.float32)
+        data[12:16] /= np.linalg.norm(data[12:16], axis=0)  # a unit quaternion
+        heading = float(rng.uniform(-math.pi, math.pi))
+        step = predictor.predict(data, heading)
+        fwd, left, p_walk = _torch_step(net, model, data)
+        yaw = heading + model.meta['heading_offset']
+        c, s = math.cos(yaw), math.sin(yaw)
+        assert abs(step.walking_prob - p_walk) <= TOL
+        assert abs(step.dx - (c * fwd - s * left)) <= TOL
+        assert abs(step.dy - (s * fwd + c * left)) <= TOL
