@@ -8,9 +8,17 @@ PKGS := ros2_ws/src/ipin_loc_msgs_py ros2_ws/src/ipin_loc_nodes
 DATA ?=
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench clean bytecode
 
-setup: $(STAMP)
+# Bytecode: this machine sets PYTHONDONTWRITEBYTECODE=1, so Python never caches what it
+# compiles and every node process would compile the project's modules again at every start.
+# `make setup` compiles the venv and the project once (compileall writes the .pyc files
+# whatever that variable says; Python still reads them); demo, test and bench refresh the
+# project's own, in case a source changed.
+setup: $(STAMP) bytecode
+
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q -j 0 $(PKGS)
 
 $(STAMP): requirements.txt ros2_ws/src/ipin_loc_msgs_py/setup.py ros2_ws/src/ipin_loc_nodes/setup.py
 	@echo '[setup] creating $(VENV) and installing pinned dependencies (first run: ~1 min)'
@@ -18,6 +26,7 @@ $(STAMP): requirements.txt ros2_ws/src/ipin_loc_msgs_py/setup.py ros2_ws/src/ipi
 	@$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	@$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
 		$(foreach p,$(PKGS),-e $(p))
+	@$(PY) -m compileall -q -j 0 $(VENV)/lib >/dev/null
 	@touch $(STAMP)
 	@echo '[setup] done'
 

@@ -139,14 +139,12 @@ class LatencyProbe:
         from ipin_loc_msgs_py import qos, topics
         from ipin_loc_msgs_py.stamps import stamp_to_seconds
 
-        from ipin_loc_nodes.node_common import new_executor, spin
+        from ipin_loc_nodes.node_common import OwnedContext, spin_in_thread
 
-        self._own = context is None
-        if self._own:
-            context = rclpy.Context()
-            rclpy.init(context=context, args=[])
-        self.context = context
-        self.node = rclpy.create_node('latency_probe', namespace=namespace, context=context)
+        self._context = OwnedContext(context)
+        self.context = self._context.context
+        self.node = rclpy.create_node('latency_probe', namespace=namespace,
+                                      context=self.context)
         self.imu: list[tuple[float, float]] = []
         self.out: list[tuple[float, float]] = []
 
@@ -167,16 +165,12 @@ class LatencyProbe:
             self.node.create_subscription(
                 msg_type, topic.lstrip('/'), lambda m, a=arrivals: a.setdefault(round(stamp(m), 6),
                                                                     time.monotonic()), qos.STREAM)
-        self.executor = new_executor('events', self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=spin, args=(self.executor,), daemon=True)
-        self.thread.start()
+        self.executor = spin_in_thread(self.context, [self.node])
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
-        if self._own:
-            self.context.try_shutdown()
+        self._context.close()
 
     def stage_latencies_ms(self, stride_s: float) -> dict[str, np.ndarray]:
         """Per hop (closing sample -> window -> PDR pose -> fused pose -> projected pose), the

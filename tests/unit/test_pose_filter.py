@@ -20,9 +20,9 @@ from ipin_loc_nodes.core.fusion.events import (
     sort_events,
     wifi_event_of_fix,
 )
-from ipin_loc_nodes.core.fusion.filter import OutsideModelError, PoseFilter, fuse_events
+from ipin_loc_nodes.core.fusion.filter import PoseFilter, fuse_events
 from ipin_loc_nodes.core.fusion.floor import FloorConfig
-from ipin_loc_nodes.core.projection import PathProjector
+from ipin_loc_nodes.core.projection import OutsideModelError, PathProjector
 from ipin_loc_nodes.core.types import WifiFix, floor_probability
 
 WIFI_COV = np.eye(2) * 9.0  # 3 m fixes

@@ -37,8 +37,9 @@ from ipin_loc_msgs_py.stream_marks import END_NS
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.events import EVENT_ORDER
-from ipin_loc_nodes.core.fusion.filter import OutsideModelError, PoseFilter
+from ipin_loc_nodes.core.fusion.filter import PoseFilter
 from ipin_loc_nodes.core.fusion.reorder import SCAN, ReorderBuffer
+from ipin_loc_nodes.core.projection import OutsideModelError
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
     StartupError,
@@ -56,6 +57,7 @@ from ipin_loc_nodes.stream_end import StreamEnd
 
 ODOM, WIFI, PRESSURE, END = 'odom', 'wifi', 'pressure', 'end'
 RELEASE_PERIOD_S = 0.05
+LIVE_LAG_S = 2.0  # the `lag` parameter's default
 NON_NEGATIVE = (0.0, math.inf)
 # The ranges of FusionConfig's parameters (its __post_init__ checks the open bounds).
 FUSION_BOUNDS = {name: NON_NEGATIVE for name in (
@@ -71,12 +73,13 @@ class KalmanFusion(Node):
         model = load_model(self)
         profiles = declare_qos(self)
         self.config = declare_config(self, FusionConfig, model.fusion, bounds=FUSION_BOUNDS)
-        lag_s = declare(self, 'lag', 2.0, 'Live only: wall seconds to wait for a slower input '
-                        '(PDR, pressure, a pending WiFi fix) before going on without it.',
-                        bounds=NON_NEGATIVE)
         replay = declare(self, 'replay', False, 'Replay of a recorded log: wait for every input '
                          'however slow, on the marks of /stream_marks (in-band), never on the '
-                         'wall clock (lag unused), and end once every input has ended.')
+                         'wall clock (no `lag`), and end once every input has ended.')
+        # Live only: a replay never goes on without an input, so it has no `lag` at all.
+        lag_s = LIVE_LAG_S if replay else declare(
+            self, 'lag', LIVE_LAG_S, 'Live only: wall seconds to wait for a slower input (PDR, '
+            'pressure, a pending WiFi fix) before going on without it.', bounds=NON_NEGATIVE)
         stale_after = declare_stale_after(self)
         max_buffered = declare(self, 'max_buffered_events', 200_000,
                                'Most events the reorder buffer holds (about 4 h of a phone '

@@ -15,6 +15,7 @@ import dataclasses
 import io
 import math
 import sys
+import threading
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -305,6 +306,32 @@ def spin(executor) -> None:
     except Exception:
         if executor.context.ok():  # a real error, not the shutdown
             raise
+
+
+def spin_in_thread(context, nodes) -> object:
+    """A new 'events' executor on `context` serving `nodes` from a daemon thread (a
+    program's own nodes beside its main work); `shutdown()` it to stop."""
+    executor = new_executor('events', context)
+    for node in nodes:
+        executor.add_node(node)
+    threading.Thread(target=spin, args=(executor,), daemon=True).start()
+    return executor
+
+
+class OwnedContext:
+    """The rclpy Context a helper runs in: the one it is given (shared with others, left
+    alone), or, given None, a new initialised one of its own that `close()` shuts down."""
+
+    def __init__(self, context=None) -> None:
+        self.owned = context is None
+        if self.owned:
+            context = rclpy.Context()
+            rclpy.init(context=context, args=[])
+        self.context = context
+
+    def close(self) -> None:
+        if self.owned:
+            self.context.try_shutdown()
 
 
 def _node_name(node_cls: type) -> str:

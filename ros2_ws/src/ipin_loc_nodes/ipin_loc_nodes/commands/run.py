@@ -20,13 +20,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from ipin_loc_nodes.commands import plot
 from ipin_loc_nodes.data.estimates import write_est_csv
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
-from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
-from ipin_loc_nodes.offline.stages import write_stage_csvs
 from ipin_loc_nodes.runtime.runner import RunError, phones_of, run_streaming
 
 DEFAULT_LAG_S = 3.0
@@ -60,7 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS_DOMAIN_ID of the graph (default: a random one that no other '
                         'ipin-loc graph on this machine holds)')
     parser.add_argument('--lag', type=float, default=DEFAULT_LAG_S, metavar='S',
-                        help=f'kalman_fusion lag parameter (default {DEFAULT_LAG_S:g} s)')
+                        help='accepted and unused (older scripts pass it): the graph replays '
+                        "the log, and kalman_fusion's replay mode ends on in-band marks, "
+                        'never on a wall-clock lag')
     parser.add_argument('--duration', type=float, metavar='S',
                         help='stream only the first S seconds of each log (a benchmark)')
     parser.add_argument('--timeout', type=float, metavar='S',
@@ -117,12 +116,18 @@ def run(args: argparse.Namespace) -> int:
         return 130
     for log, out in zip(logs, outs):
         if status == 0 and args.plot:
+            from ipin_loc_nodes.commands import plot  # on purpose: matplotlib, only for --plot
+
             status = plot.run(argparse.Namespace(log=log, est=out, model=None,
                                                  out=out.with_suffix('.png')))
     return status
 
 
 def _run_batch(args: argparse.Namespace, model: Model) -> int:
+    # on purpose: the batch path (filterpy, scipy) is not what a streaming run needs
+    from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
+    from ipin_loc_nodes.offline.stages import write_stage_csvs
+
     if args.log.suffix == '.mcap':
         print('ipin-loc run: --batch needs the GetSensorData .txt log', file=sys.stderr)
         return 2

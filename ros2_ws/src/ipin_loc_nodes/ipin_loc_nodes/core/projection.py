@@ -13,6 +13,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.types import MapPose
 
 ARRAY_PREFIX = 'floor_'
@@ -132,6 +133,25 @@ class PathProjector:
                 raise ValueError(f'unexpected array {name!r} (want {ARRAY_PREFIX}<floor>)')
             by_floor[int(name[len(ARRAY_PREFIX):])] = np.asarray(arrays[name])
         return cls(by_floor, **config)
+
+
+class OutsideModelError(ValueError):
+    """The initial pose is nowhere near the model's training positions."""
+
+
+def check_start_in_model_area(paths, x0: float, y0: float, config: FusionConfig) -> None:
+    """Raise OutsideModelError when (x0, y0) is farther than config.max_start_distance_m from
+    every position of `paths` (a PathProjector; None: no check)."""
+    limit = config.max_start_distance_m
+    if paths is None or limit <= 0:
+        return
+    d = paths.distance_to_paths(x0, y0)
+    if d > limit:
+        where = f'{d / 1000:.1f} km' if d >= 1000 else f'{d:.0f} m'
+        raise OutsideModelError(
+            f'initial pose ({x0:.1f}, {y0:.1f}) m is {where} from the nearest training position '
+            f'of the model (limit max_start_distance_m = {limit:g} m): is the log of another '
+            'building than the model?')
 
 
 def let_go_weight(distance_m: float, hold_m: float, release_m: float | None) -> float:

@@ -3,8 +3,9 @@
 The EvaalAPI is a source like the player: each chunk of lines becomes the very messages the
 converter writes (bag.converter.ChunkConverter), published on /imu, /magnetic_field,
 /pressure and /wifi; the initial position from `state` goes out as /initialpose, stamped at
-the first line (the trial's start). The graph and the runner's own node are those of
-`ipin-loc run` (runtime.runner.RunListener, ProcessGraph, the readiness checks).
+the first line (the trial's start). The graph, the runner's own node and the checks that end
+a run are those of `ipin-loc run` (ProcessGraph, runtime.listener.RunListener,
+runtime.runner.RunChecks).
 
 Online, the estimate sent for trial time T is causal: it is the graph's /projected_pose at
 the last output grid time g the graph can reach from the lines stamped before T, carried on
@@ -43,7 +44,7 @@ from ipin_loc_msgs_py.stamps import quantize_seconds, seconds_to_ns
 from ipin_loc_msgs_py.stream_marks import StreamMark
 
 from ipin_loc_nodes.bag.converter import ChunkConverter
-from ipin_loc_nodes.core.fusion.filter import check_start_in_model_area
+from ipin_loc_nodes.core.projection import check_start_in_model_area
 from ipin_loc_nodes.core.types import MapPose
 from ipin_loc_nodes.core.windows import last_closed_window_end
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
@@ -52,12 +53,11 @@ from ipin_loc_nodes.evaal.causal import aligned_horizon, extrapolate, last_grid_
 from ipin_loc_nodes.evaal.client import EvaalClient, EvaalError, Finished
 from ipin_loc_nodes.evaal.protocol import Position, line_timestamp, next_slack
 from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
+from ipin_loc_nodes.runtime.listener import RunListener
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
-from ipin_loc_nodes.runtime.runner import Phone, RunError, RunListener, _Run
+from ipin_loc_nodes.runtime.runner import Phone, RunChecks, RunError
 
 STALL_S = 5.0  # wall seconds to wait for a row the data says must come
-FUSION_LAG_S = 30.0  # the fusion runs in replay mode (marks): its lag is not used; kept as
-OFFLINE_LAG_S = 3.0  # `ipin-loc run` passes it (the runner's checks read args.lag)
 PUBLISH_STALL_S = 60.0
 MESSAGE_TYPES = {topics.IMU: Imu, topics.MAGNETIC_FIELD: MagneticField,
                  topics.PRESSURE: FluidPressure, topics.WIFI: String}
@@ -218,19 +218,16 @@ class EvaalSession:
         os.environ['ROS_DOMAIN_ID'] = str(self.domain_id)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         node_output = open(os.devnull, 'w') if self.args.quiet else sys.stderr
-        lag = OFFLINE_LAG_S if self.args.offline else FUSION_LAG_S
         # The source is this process, on this host: lossless replay QoS, as `ipin-loc run`,
         # and the fusion in replay mode: it waits for its inputs on the source's stream marks
-        # (in-band), never on the wall clock (lag unused).
+        # (in-band), never on the wall clock (no `lag`).
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'lag': lag, 'replay': True}},
-                             qos_mode=qos.REPLAY)
+                             overrides={'kalman_fusion': {'replay': True}}, qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()
-        run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False,
-                                   lag=lag)
+        run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False)
         self.phone = Phone(Path(self.args.trial), Path(self.args.out or '-'), listener=listener)
-        self.run_checks = _Run(run_args, self.model, [self.phone], [graph], stop)
+        self.run_checks = RunChecks(run_args, self.model, [self.phone], [graph], stop)
         try:
             self.say(f'starting the graph on ROS_DOMAIN_ID {self.domain_id}')
             graph.start()

@@ -1,6 +1,7 @@
 """`ipin-loc run` streaming: a log through the five-process graph into EST.csv.
 
-The runner process holds one ROS node (`RunListener`): it plays the MCAP (bag.player, lossless),
+The runner process holds one ROS node per phone (runtime.listener.RunListener): it plays the
+MCAP (bag.player, lossless),
 listens to /initialpose (for t0), /projected_pose (the rows), /diagnostics (readiness,
 errors) and /stream_marks, records pose topics on request, and publishes /end_of_log after the
 player is done. The graph runs in replay mode (kalman_fusion's `replay`): the end of the log
@@ -21,35 +22,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.serialization import deserialize_message
-from std_msgs.msg import Header, String
 
 from ipin_loc_msgs_py import qos, topics
 from ipin_loc_msgs_py.frame import LocalFrame
 from ipin_loc_msgs_py.stamps import quantize_seconds
-from ipin_loc_msgs_py.stream_marks import StreamMark, StreamProgress
 
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.bag.converter import convert
 from ipin_loc_nodes.bag.format import McapFormatError
 from ipin_loc_nodes.bag.player import PlayError, PlayOptions, PlayStats, play
 from ipin_loc_nodes.bag.reader import iter_raw_messages, read_summary
-from ipin_loc_nodes.bag.recorder import PoseRecorder
-from ipin_loc_nodes.core.fusion.filter import check_start_in_model_area
-from ipin_loc_nodes.core.types import MapPose
+from ipin_loc_nodes.core.projection import check_start_in_model_area
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.landmarks import first_landmark_pose
 from ipin_loc_nodes.data.model import Model
-from ipin_loc_nodes.node_common import new_executor, relative, spin
-from ipin_loc_nodes.offline.stages import stage_path
 from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
+from ipin_loc_nodes.runtime.listener import Listeners, RunListener
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
-from ipin_loc_nodes.runtime.readiness import GraphStatus
 
 READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy 2-core machine
 ACK_TIMEOUT_S = 300.0  # the player's wait for the graph to take its last messages
@@ -134,104 +127,6 @@ def first_initial_pose(mcap: Path, frame: LocalFrame) -> tuple[float, float, flo
     raise ValueError(f'{mcap}: no {topics.INITIAL_POSE} message')
 
 
-class RunListener:
-    """The runner's ROS node for one phone (its graph's namespace): the rows, t0, the graph's
-    status, the recorder, the /end_of_log publisher; the player plays on it too. Nodes of
-    several phones share one context and one executor (`Listeners`)."""
-
-    def __init__(self, frame: LocalFrame, stages: bool, record: Path | None,
-                 namespace: str = '', context=None) -> None:
-        self.frame = frame
-        self.namespace = namespace
-        self.rows: list[MapPose] = []
-        self.progress = StreamProgress((topics.PROJECTED_POSE,))
-        self.fused: list[MapPose] = []
-        self.t0: list[float] = []
-        self.status = GraphStatus(namespace)
-        self._own = context is None
-        if self._own:
-            context = rclpy.Context()
-            rclpy.init(context=context, args=[])
-        self.context = context
-        self.node = rclpy.create_node('ipin_loc_run', namespace=namespace, context=context)
-        sub = self.node.create_subscription
-        sub(PoseWithCovarianceStamped, relative(topics.PROJECTED_POSE), self._on_row, qos.STREAM)
-        sub(String, relative(topics.STREAM_MARKS), self._on_mark, qos.MARKS)
-        if stages:
-            sub(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
-                lambda m: self.fused.append(self._pose(m)), qos.STREAM)
-        sub(PoseWithCovarianceStamped, relative(topics.INITIAL_POSE),
-            lambda m: self.t0.append(conversions.stamp_of(m)), qos.LATCHED)
-        sub(DiagnosticArray, topics.DIAGNOSTICS, self.status.on_diagnostics, qos.DIAGNOSTICS)
-        # The player's own node, never spun: play() makes and destroys its publishers there,
-        # not under the executor spinning self.node ("Couldn't find sub-entities entry for
-        # removed Waitable" ended the listener's thread, and with it the rows).
-        self.player_node = rclpy.create_node('ipin_loc_player', namespace=namespace,
-                                             context=context)
-        self.recorder = PoseRecorder(self.node, record) if record else None
-        self._end_pub = self.node.create_publisher(Header, relative(topics.END_OF_LOG),
-                                                   qos.LATCHED)
-        self.executor = None
-        if self._own:
-            self.executor = new_executor('events', self.context)
-            self.executor.add_node(self.node)
-            threading.Thread(target=spin, args=(self.executor,), daemon=True).start()
-
-    def _pose(self, msg) -> MapPose:
-        return conversions.map_pose_from_msg(msg, self.frame)
-
-    def _on_row(self, msg) -> None:
-        self.rows.append(self._pose(msg))
-        self.progress.got(topics.PROJECTED_POSE)
-
-    def _on_mark(self, msg) -> None:
-        try:
-            self.progress.on_mark(StreamMark.from_json(msg.data))
-        except ValueError:
-            pass  # not ours to judge: the nodes count malformed marks
-
-    def rows_expected(self) -> int | None:
-        """How many rows projection sent in all, once it has ended /projected_pose."""
-        return self.progress.sent(topics.PROJECTED_POSE)
-
-    def publish_end(self, t_end: float) -> None:
-        self._end_pub.publish(conversions.header(t_end, topics.MAP_FRAME))
-
-    def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-        if self.executor is not None:
-            self.executor.shutdown(timeout_sec=1.0)
-        self.player_node.destroy_node()
-        self.node.destroy_node()
-        if self._own:
-            self.context.try_shutdown()
-
-
-class Listeners:
-    """One RunListener per phone, in one context (one DDS participant) and one executor."""
-
-    def __init__(self, frame: LocalFrame, stages: bool, record: Path | None,
-                 namespaces: list[str]) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, args=[])
-        self.all = [RunListener(frame, stages, record, ns, self.context) for ns in namespaces]
-        self.executor = new_executor('events', self.context)
-        for listener in self.all:
-            self.executor.add_node(listener.node)
-        threading.Thread(target=spin, args=(self.executor,), daemon=True).start()
-
-    def close(self) -> None:
-        for listener in self.all:
-            if listener.recorder is not None:
-                listener.recorder.close()
-        self.executor.shutdown(timeout_sec=1.0)
-        for listener in self.all:
-            listener.player_node.destroy_node()
-            listener.node.destroy_node()
-        self.context.try_shutdown()
-
-
 @dataclass
 class Phone:
     """One log of a run: its graph's namespace, its output, and what its run found."""
@@ -269,8 +164,10 @@ def run_streaming(args, model: Model) -> list[StreamResult]:
         return _run_streaming(args, model, lease.id)
 
 
-class _Run:
-    """One streaming run's graphs and listeners, and the checks that end it early."""
+class RunChecks:
+    """One streaming run's graphs and listeners, and the checks that end it early: a node
+    that died or reports an error, the timeout (args.timeout), a graph not ready in time or
+    stalled, the rows. Used by `ipin-loc run` and `ipin-loc evaal` (evaal.session)."""
 
     def __init__(self, args, model: Model, phones: list[Phone], graphs: list[ProcessGraph],
                  stop: threading.Event) -> None:
@@ -438,7 +335,7 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
                 phone.t_end = min(phone.t_end, quantize_seconds(first + args.duration))
         wall0 = time.monotonic()
         node_output: TextIO = open(os.devnull, 'w') if args.quiet else sys.stderr
-        overrides = {'kalman_fusion': {'lag': float(args.lag), 'replay': True}}
+        overrides = {'kalman_fusion': {'replay': True}}  # replay: in-band ends, no `lag`
         namespaces = [p.namespace for p in phones]
         if single:
             graphs = [ProcessGraph(args.model, args.params, out=node_output, single_process=True,
@@ -452,7 +349,7 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
         for phone, listener in zip(phones, listeners.all):
             phone.listener = listener
         stop = threading.Event()
-        run = _Run(args, model, phones, graphs, stop)
+        run = RunChecks(args, model, phones, graphs, stop)
         try:
             what = (f'{len(phones)} graphs of five nodes' if len(phones) > 1
                     else 'the five nodes') + (' in one process' if single else '')
@@ -503,6 +400,8 @@ def _write_outputs(args, model: Model, phone: Phone) -> None:
     write_est_csv(phone.out, Estimates.from_poses(sorted(listener.rows, key=lambda r: r.t),
                                                   model.frame))
     if args.stages:
+        from ipin_loc_nodes.offline.stages import stage_path  # on purpose: the batch path's
+
         write_est_csv(stage_path(phone.out, 'kf'),
                       Estimates.from_poses(sorted(listener.fused, key=lambda r: r.t),
                                            model.frame))

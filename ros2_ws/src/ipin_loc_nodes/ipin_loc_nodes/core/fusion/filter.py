@@ -35,7 +35,7 @@ from ipin_loc_nodes.core.fusion.events import (
     sort_events,
 )
 from ipin_loc_nodes.core.fusion.floor import BarometricFloorTracker
-from ipin_loc_nodes.core.projection import let_go_weight
+from ipin_loc_nodes.core.projection import check_start_in_model_area, let_go_weight
 from ipin_loc_nodes.core.types import MapPose
 
 STATE_X = 0  # east (m), map frame
@@ -57,25 +57,6 @@ def _cov2(cov, what: str) -> np.ndarray:
 def _clip_psd(c: np.ndarray, min_var: float = 0.0) -> np.ndarray:
     w, v = np.linalg.eigh(c)
     return (v * np.maximum(w, min_var)) @ v.T
-
-
-class OutsideModelError(ValueError):
-    """The initial pose is nowhere near the model's training positions."""
-
-
-def check_start_in_model_area(paths, x0: float, y0: float, config: FusionConfig) -> None:
-    """Raise OutsideModelError when (x0, y0) is farther than config.max_start_distance_m from
-    every position of `paths` (a core.projection.PathProjector; None: no check)."""
-    limit = config.max_start_distance_m
-    if paths is None or limit <= 0:
-        return
-    d = paths.distance_to_paths(x0, y0)
-    if d > limit:
-        where = f'{d / 1000:.1f} km' if d >= 1000 else f'{d:.0f} m'
-        raise OutsideModelError(
-            f'initial pose ({x0:.1f}, {y0:.1f}) m is {where} from the nearest training position '
-            f'of the model (limit max_start_distance_m = {limit:g} m): is the log of another '
-            'building than the model?')
 
 
 class PoseFilter:
