@@ -111,3 +111,64 @@ def test_malformed_pose_messages_raise_message_error():
     image.encoding = 'mono8'
     with pytest.raises(MessageError, match='encoding'):
         conversions.window_from_msg(image)
+
+
+def _imu(rng, frame_id: str, orientation_unknown: bool = False):
+    from sensor_msgs.msg import Imu
+
+    msg = Imu()
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(0, 2**31)), \
+        int(rng.integers(0, 10**9))
+    q = rng.normal(size=4)
+    o = msg.orientation
+    o.x, o.y, o.z, o.w = q / np.linalg.norm(q)
+    g, a = rng.normal(size=3), rng.normal(size=3) * 9.8
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = g
+    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
+    msg.orientation_covariance[0] = -1.0 if orientation_unknown else 0.01
+    msg.angular_velocity_covariance[4] = 0.5
+    msg.linear_acceleration_covariance[8] = 0.25
+    return msg
+
+
+def _same(a, b) -> bool:
+    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize('frame_id', ['', 'p', 'phone', 'phone_0', 'a' * 13])
+def test_sensor_messages_read_from_their_cdr_bytes_as_from_the_message(frame_id):
+    """imu_windower's raw subscriptions decode every field as rclpy's message gives it,
+    whatever the frame_id's length (the alignment of the float64 fields after it)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import MagneticField
+
+    rng = np.random.default_rng(len(frame_id))
+    for unknown in (False, True):
+        msg = _imu(rng, frame_id, unknown)
+        got = conversions.imu_from_cdr(bytes(serialize_message(msg)))
+        assert _same(got, conversions.imu_from_msg(msg))
+        assert np.isnan(got[3]).all() == unknown
+    mag = MagneticField()
+    mag.header.frame_id = frame_id
+    mag.header.stamp.sec, mag.header.stamp.nanosec = 1700000000, 123456789
+    mag.magnetic_field.x, mag.magnetic_field.y, mag.magnetic_field.z = 2e-5, -1e-5, 4e-5
+    mag.magnetic_field_covariance[0] = 1e-12
+    assert _same(conversions.mag_from_cdr(bytes(serialize_message(mag))),
+                 conversions.mag_from_msg(mag))
+
+
+def test_malformed_sensor_bytes_raise_message_error():
+    from rclpy.serialization import serialize_message
+
+    msg = _imu(np.random.default_rng(1), 'phone')
+    data = bytes(serialize_message(msg))
+    with pytest.raises(MessageError, match='too short'):
+        conversions.imu_from_cdr(data[:60])
+    with pytest.raises(MessageError, match='too short'):
+        conversions.mag_from_cdr(data[:30])
+    msg.angular_velocity.y = math.nan
+    with pytest.raises(MessageError, match='non-finite'):
+        conversions.imu_from_cdr(bytes(serialize_message(msg)))
+    with pytest.raises(MessageError, match='cannot deserialize'):
+        conversions.imu_from_cdr(b'\x01\x07' + data[2:20])  # another encoding: rclpy's way

@@ -9,6 +9,7 @@ too, so every stage and the batch path see the same float64 values.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion, TransformStamped
@@ -20,6 +21,8 @@ try:
     from tf2_msgs.msg import TFMessage
 except ImportError:  # no tf2_msgs wheel on PyPI: /tf goes into recordings only (bag.recorder)
     TFMessage = None
+
+from rclpy.serialization import deserialize_message
 
 from ipin_loc_msgs_py import MessageError, WifiScan, pose_layout
 from ipin_loc_msgs_py.frame import LocalFrame
@@ -82,6 +85,71 @@ def mag_from_msg(msg: MagneticField) -> tuple[float, np.ndarray]:
     field = np.array([m.x, m.y, m.z])
     _finite('MagneticField', t, *field)
     return t, field
+
+
+# The two sensor streams come at ~100 messages per second of log each: imu_windower takes
+# them serialized (a raw subscription) and reads the fields straight from the CDR bytes, a
+# fiftieth of what building the Python message costs. The layout is the message's, in the
+# little-endian XCDR1 encoding every ROS 2 RMW sends: a 4-byte encapsulation header, then
+# std_msgs/Header (int32 sec, uint32 nanosec, uint32 length + frame_id bytes), then the
+# float64 fields, 8-byte aligned from the end of the encapsulation header. Any other encoding
+# goes through rclpy's deserializer.
+_CDR_LE = b'\x00\x01'
+_STAMP = struct.Struct('<iII')  # sec, nanosec, frame_id length
+# orientation 4, its covariance 9, angular_velocity 3 + 9, linear_acceleration 3 + 9
+_IMU_DOUBLES = struct.Struct('<37d')
+_MAG_DOUBLES = struct.Struct('<12d')  # magnetic_field 3, its covariance 9
+
+
+def _cdr_fields(data: bytes, doubles: struct.Struct, what: str
+                ) -> tuple[float, tuple[float, ...]] | None:
+    """(stamp, the message's float64 fields) of little-endian XCDR1 bytes; None for another
+    encoding; MessageError when the bytes are too short for the message."""
+    if data[:2] != _CDR_LE:
+        return None
+    try:
+        sec, nanosec, length = _STAMP.unpack_from(data, 4)
+        start = 16 + length
+        values = doubles.unpack_from(data, start + -(start - 4) % 8)
+    except struct.error:
+        raise MessageError(f'{what}: {len(data)} bytes, too short for the message') from None
+    return stamp_to_seconds(sec, nanosec), values
+
+
+def _all_finite(values) -> bool:
+    return all(map(math.isfinite, values))
+
+
+def imu_from_cdr(data: bytes) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Serialized sensor_msgs/Imu -> what imu_from_msg gives for the message."""
+    fields = _cdr_fields(data, _IMU_DOUBLES, 'Imu')
+    if fields is None:
+        return imu_from_msg(_deserialize(data, Imu))
+    t, v = fields
+    gyro, accel = v[13:16], v[25:28]
+    if not (math.isfinite(t) and _all_finite(gyro) and _all_finite(accel)):
+        raise MessageError('Imu: non-finite value')
+    quat = v[0:4]  # unknown: orientation_covariance[0] == -1, or not finite
+    quat = np.full(4, np.nan) if v[4] == -1.0 or not _all_finite(quat) else np.array(quat)
+    return t, np.array(accel), np.array(gyro), quat
+
+
+def mag_from_cdr(data: bytes) -> tuple[float, np.ndarray]:
+    """Serialized sensor_msgs/MagneticField -> what mag_from_msg gives for the message."""
+    fields = _cdr_fields(data, _MAG_DOUBLES, 'MagneticField')
+    if fields is None:
+        return mag_from_msg(_deserialize(data, MagneticField))
+    t, v = fields
+    if not (math.isfinite(t) and _all_finite(v[0:3])):
+        raise MessageError('MagneticField: non-finite value')
+    return t, np.array(v[0:3])
+
+
+def _deserialize(data: bytes, msg_type):
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception as exc:  # rclpy raises a bare RuntimeError-like for bad bytes
+        raise MessageError(f'{msg_type.__name__}: cannot deserialize: {exc}') from None
 
 
 def pressure_from_msg(msg: FluidPressure) -> tuple[float, float]:

@@ -59,24 +59,27 @@ class ImuWindower(Node):
                                      watch=True)
         self.end = StreamEnd(self, self.diag, (topics.IMU, topics.MAGNETIC_FIELD),
                              (topics.IMU_WINDOWS,))
+        # Serialized (raw): the two busiest topics are read straight from their CDR bytes
+        # (conversions.imu_from_cdr), not built into Python messages first.
         self.create_subscription(Imu, relative(topics.IMU),
-                                 self.end.counting(topics.IMU, self.on_imu), profiles.sensor)
+                                 self.end.counting(topics.IMU, self.on_imu), profiles.sensor,
+                                 raw=True)
         self.create_subscription(MagneticField, relative(topics.MAGNETIC_FIELD),
                                  self.end.counting(topics.MAGNETIC_FIELD, self.on_mag),
-                                 profiles.sensor)
+                                 profiles.sensor, raw=True)
 
-    def on_imu(self, msg: Imu) -> None:
+    def on_imu(self, data: bytes) -> None:
         try:
-            t, accel, gyro, quat = conversions.imu_from_msg(msg)
+            t, accel, gyro, quat = conversions.imu_from_cdr(data)
         except MessageError as exc:
             self.diag.got(topics.IMU)
             return self.diag.drop('imu_malformed', str(exc))
         if self._accept(topics.IMU, t):
             self._publish(self.windower.add_imu(t, accel, gyro, quat))
 
-    def on_mag(self, msg: MagneticField) -> None:
+    def on_mag(self, data: bytes) -> None:
         try:
-            t, field = conversions.mag_from_msg(msg)
+            t, field = conversions.mag_from_cdr(data)
         except MessageError as exc:
             self.diag.got(topics.MAGNETIC_FIELD)
             return self.diag.drop('mag_malformed', str(exc))

@@ -152,6 +152,7 @@ class WindowBuffer:
         self._imu = _Buffer(10, 'IMU')
         self._mag = _Buffer(3, 'magnetometer')
         self._next_k: int | None = None
+        self._next_t_end = math.inf
         self.skipped_gaps = 0
         self.emitted = 0
 
@@ -174,9 +175,10 @@ class WindowBuffer:
             return []
         if self._next_k is None:
             self._next_k = first_window_k(cfg, self._imu.first_t, self._mag.first_t)
+            self._next_t_end = self._t_end(self._next_k)
         out = []
         while True:
-            t_end = self._t_end(self._next_k)
+            t_end = self._next_t_end  # computed once per window, not once per sample
             if self._imu.last_t < t_end or self._mag.last_t < t_end - cfg.mag_delay_s:
                 break
             window = self._make(t_end)
@@ -186,7 +188,8 @@ class WindowBuffer:
                 out.append(window)
                 self.emitted += 1
             self._next_k += 1
-            next_start = self._t_end(self._next_k) - cfg.window_s
+            self._next_t_end = self._t_end(self._next_k)
+            next_start = self._next_t_end - cfg.window_s
             self._imu.trim_before(next_start)
             self._mag.trim_before(next_start - cfg.mag_delay_s)
         return out
