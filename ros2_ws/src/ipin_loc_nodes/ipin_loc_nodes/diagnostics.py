@@ -21,6 +21,12 @@ from ipin_loc_msgs_py import qos, topics
 # Seconds between two log lines for the same drop reason.
 WARN_THROTTLE_S = 5.0
 DIAGNOSTICS_PERIOD_S = 1.0
+# While a watched publisher's matched count is changing (start-up), it is checked this often
+# and a change is published at once: a runner waiting for the graph learns it is ready then,
+# not up to a period later. Once every watched publisher has a subscriber and no count has
+# changed for MATCH_SETTLED_S, the check stops (the period's status still reports it).
+MATCH_POLL_S = 0.02
+MATCH_SETTLED_S = 5.0
 HARDWARE_ID = 'ipin-loc'
 
 
@@ -48,6 +54,9 @@ class NodeDiagnostics:
         self.extra: dict[str, Callable[[], object]] = {}
         self.error = ''
         self._publishers: dict[str, object] = {}
+        self._matched: dict[str, int] = {}
+        self._matched_at = 0.0
+        self._match_timer = None
         self._warned_at: dict[str, float] = {}
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
         # Steady clock: diagnostics keep flowing with use_sim_time and no /clock.
@@ -57,6 +66,19 @@ class NodeDiagnostics:
     def watch_publisher(self, topic: str, publisher) -> None:
         """Report the publisher's matched subscriber count (the runner waits on it)."""
         self._publishers[topic] = publisher
+        if self._match_timer is None:
+            self._match_timer = self._node.create_timer(
+                MATCH_POLL_S, self._publish_match_change,
+                clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _publish_match_change(self) -> None:
+        counts = {t: p.get_subscription_count() for t, p in self._publishers.items()}
+        now = time.monotonic()
+        if counts != self._matched:
+            self._matched, self._matched_at = counts, now
+            self.publish()
+        elif min(counts.values()) > 0 and now - self._matched_at > MATCH_SETTLED_S:
+            self._match_timer.cancel()
 
     def got(self, topic: str, stamp: float | None = None) -> None:
         self.received[topic] += 1

@@ -36,7 +36,7 @@ from ipin_loc_nodes.bag.player import PlayError, PlayOptions, PlayStats, play
 from ipin_loc_nodes.bag.reader import iter_raw_messages, read_summary
 from ipin_loc_nodes.core.projection import check_start_in_model_area
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
-from ipin_loc_nodes.data.getsensordata import parse_logfile
+from ipin_loc_nodes.data.getsensordata import SensorLog, parse_logfile
 from ipin_loc_nodes.data.landmarks import first_landmark_pose
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.runtime.dds_profile import use_profile
@@ -90,33 +90,54 @@ def expected_rows(t0: float, t_end: float, period_s: float) -> int:
     return k
 
 
-def prepare_input(log: Path, model: Model, workdir: Path) -> tuple[Path, float]:
-    """(MCAP to play, t_end): a .txt is converted in the model's frame; t_end is the log's end
-    as the batch path sees it (the .txt), or the last message of an .mcap. Before any node
-    starts, the first landmark must lie where the model was trained (kalman_fusion checks it
-    again, for graphs that other players feed)."""
+@dataclass
+class RunInput:
+    """One log, checked: what the player plays and where the log ends as the batch path sees
+    it. A .txt is parsed (`parsed`) and converted to `mcap` by `convert_input`."""
+
+    log: Path
+    t_end: float
+    mcap: Path | None = None  # the .mcap itself, or the conversion once it is written
+    parsed: SensorLog | None = None
+
+
+def check_input(log: Path, model: Model) -> RunInput:
+    """The log read and its start checked, before any node starts: the first landmark must
+    lie where the model was trained (kalman_fusion checks it again, for graphs that other
+    players feed). t_end: the .txt's end, or the last message of an .mcap."""
     try:
         if log.suffix != '.mcap':
             parsed = parse_logfile(log)
             _, x0, y0, _ = first_landmark_pose(parsed, model.frame)
-            t_end = quantize_seconds(parsed.t_end)
+            checked = RunInput(log, quantize_seconds(parsed.t_end), parsed=parsed)
         else:
             summary = read_summary(log)
             if topics.INITIAL_POSE not in summary.topics:
                 raise RunError(f'{log}: no {topics.INITIAL_POSE} (convert it with --model so '
                                'that the first landmark gives the starting pose)')
             _, x0, y0, _ = first_initial_pose(log, model.frame)
-            t_end = quantize_seconds(summary.end_ns * 1e-9)
+            checked = RunInput(log, quantize_seconds(summary.end_ns * 1e-9), mcap=log)
         check_start_in_model_area(model.path_projector(), x0, y0, model.fusion)
-        if log.suffix == '.mcap':
-            return log, t_end
-        mcap = workdir / (log.stem + '.mcap')
-        convert(log, mcap, datum=model.frame, datum_source='model', parsed=parsed)
-        return mcap, t_end
+        return checked
     except (McapFormatError, OSError) as exc:
         raise RunError(f'{log}: {exc}') from None
     except ValueError as exc:  # LogfileError (names the file), no landmark, another building
         raise RunError(str(exc)) from None
+
+
+def convert_input(checked: RunInput, model: Model, workdir: Path) -> Path:
+    """The MCAP to play: a .txt converted in the model's frame (while the nodes start)."""
+    if checked.mcap is None:
+        mcap = workdir / (checked.log.stem + '.mcap')
+        try:
+            convert(checked.log, mcap, datum=model.frame, datum_source='model',
+                    parsed=checked.parsed)
+        except OSError as exc:
+            raise RunError(f'{checked.log}: {exc}') from None
+        except ValueError as exc:  # LogfileError: names the file
+            raise RunError(str(exc)) from None
+        checked.mcap, checked.parsed = mcap, None  # the parse is no longer needed
+    return checked.mcap
 
 
 def first_initial_pose(mcap: Path, frame: LocalFrame) -> tuple[float, float, float, int]:
@@ -328,11 +349,7 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
             print(f'[run] {text}', file=sys.stderr, flush=True)
 
     with tempfile.TemporaryDirectory(prefix='ipin-loc-run-') as workdir:
-        for phone in phones:
-            phone.mcap, phone.t_end = prepare_input(phone.log, model, Path(workdir))
-            if getattr(args, 'duration', None):
-                first = read_summary(phone.mcap).start_ns * 1e-9
-                phone.t_end = min(phone.t_end, quantize_seconds(first + args.duration))
+        inputs = [check_input(phone.log, model) for phone in phones]
         wall0 = time.monotonic()
         node_output: TextIO = open(os.devnull, 'w') if args.quiet else sys.stderr
         overrides = {'kalman_fusion': {'replay': True}}  # replay: in-band ends, no `lag`
@@ -357,6 +374,14 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
                 'few seconds)')
             for graph in graphs:
                 graph.start()
+            # The logs are converted while the nodes start (imports, model): this process
+            # has the CPU to itself while they wait on discovery.
+            for phone, checked in zip(phones, inputs):
+                phone.mcap, phone.t_end = convert_input(checked, model, Path(workdir)), \
+                    checked.t_end
+                if getattr(args, 'duration', None):
+                    first = read_summary(phone.mcap).start_ns * 1e-9
+                    phone.t_end = min(phone.t_end, quantize_seconds(first + args.duration))
             run.wait_until_ready()
             start_wall = time.monotonic() - wall0
             speed = ('as fast as the graph takes it' if args.rate is None
@@ -372,14 +397,15 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
             for phone in phones:
                 counts[phone.log] = run.wait_for_rows(phone)
                 phone.wall_s = time.monotonic() - play0
-            time.sleep(0.2)  # a surplus row would be a bug: give it a moment to show
+            for graph in graphs:  # a surplus row (a bug) is in by the time the nodes are down
+                graph.stop()
             for phone in phones:
                 run.check_rows(phone, counts[phone.log])
         finally:
             stop.set()
-            listeners.close()
             for graph in graphs:
                 graph.stop()
+            listeners.close()
             if node_output is not sys.stderr:
                 node_output.close()
     results = []
