@@ -26,7 +26,9 @@ $(STAMP): requirements.txt ros2_ws/src/ipin_loc_msgs_py/setup.py ros2_ws/src/ipi
 	@$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	@$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
 		$(foreach p,$(PKGS),-e $(p))
-	@$(PY) -m compileall -q -j 0 $(VENV)/lib >/dev/null
+	@# pip compiled what it installed; this catches the rest. A few files of torch's own tests
+	@# are in a newer Python's syntax and cannot compile (nor be imported): not an error.
+	@$(PY) -m compileall -q -j 0 $(VENV)/lib >/dev/null || true
 	@touch $(STAMP)
 	@echo '[setup] done'
 
