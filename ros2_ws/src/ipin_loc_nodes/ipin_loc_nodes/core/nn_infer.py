@@ -5,12 +5,13 @@ them cost a node about 2.5 s and 220 MB at start-up, numpy costs nothing more (e
 it). Training keeps torch (core.pdr.models, core.wifi.vae); each torch network has its numpy
 twin here, built layer by layer from the same state dict (numpy arrays, the bundle's .npz),
 every layer a torch module of the same name: Linear, Conv1d / Conv2d, MaxPool1d / MaxPool2d,
-LSTM (bidirectional too), ReLU, ELU, Flatten (Dropout is the identity at inference).
+LSTM (bidirectional too), ReLU, ELU, Tanh, Flatten (Dropout is the identity at inference).
 
 A twin reads every tensor of its state dict, with its shape checked on a first forward pass,
 so weights of a changed architecture fail at load with the names the twin did not use. The
 twins equal torch within 1e-6 on every window (tests/unit/test_nn_infer.py, over every
-architecture `core.pdr.models.build_model` makes, real windows and random weights). They
+architecture `core.pdr.models.build_model` and `build_segment_model` make, real windows and
+random weights). They
 compute in float64 from the float32 weights and inputs, so their own rounding is far below
 torch's float32 rounding.
 """
@@ -181,7 +182,7 @@ class Lstm:
 
 class Sequential:
     """torch.nn.Sequential `name` of the state dict, by the kinds of its layers in order:
-    'linear', 'conv' (padding given), 'pool' (size, nd), 'relu', 'elu', 'flatten',
+    'linear', 'conv' (padding given), 'pool' (size, nd), 'relu', 'elu', 'tanh', 'flatten',
     'dropout'. Index i of a layer with weights reads `name.i.weight` / `name.i.bias`."""
 
     def __init__(self, state: StateDict, name: str,
@@ -196,8 +197,8 @@ class Sequential:
             elif kind == 'pool':
                 self.layers.append(MaxPool(*args))
             else:
-                self.layers.append({'relu': relu, 'elu': elu, 'flatten': flatten,
-                                    'dropout': identity}[kind])
+                self.layers.append({'relu': relu, 'elu': elu, 'tanh': np.tanh,
+                                    'flatten': flatten, 'dropout': identity}[kind])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         for layer in self.layers:
@@ -225,27 +226,36 @@ class PdrNet:
         return tuple(head(h) for head in self.heads)
 
 
+def _conv_stack(state: StateDict, name: str, nd: int, last: str) -> Sequential:
+    """The deep PDR's 3 convolutions (kernel k, padding k // 2) and 2 max-pools, then `last`
+    ('dropout' in PdrCnn, 'flatten' in SegmentPdrNet)."""
+    conv = ('conv', state.shape(f'{name}.0.weight')[-1] // 2)
+    return Sequential(state, name, [conv, 'relu', ('pool', 2, nd), conv, 'relu', ('pool', 2, nd),
+                                    conv, 'relu', last])
+
+
+def _bilstm_embedding(state: StateDict) -> Layer:
+    """A bidirectional LSTM over the window's time axis, then [mean over time, last step]."""
+    lstm = Lstm(state, 'lstm')
+
+    def embed(x: np.ndarray) -> np.ndarray:
+        out = lstm(x.transpose(0, 2, 1))  # (B, n, 2 * hidden)
+        return np.concatenate([out.mean(axis=1), out[:, -1]], axis=1)
+    return embed
+
+
 def _pdr_cnn(state: StateDict, two_d: bool) -> Layer:
-    """PdrCnn: 3 convolutions (kernel k, padding k // 2), 2 max-pools, then Flatten, Linear,
-    ReLU (dropouts are the identity)."""
-    k = state.shape('features.0.weight')[-1]
-    nd = 2 if two_d else 1
-    conv = ('conv', k // 2)
-    features = Sequential(state, 'features', [conv, 'relu', ('pool', 2, nd), conv, 'relu',
-                                              ('pool', 2, nd), conv, 'relu', 'dropout'])
+    """PdrCnn: the convolutions, then Flatten, Linear, ReLU (dropouts are the identity)."""
+    features = _conv_stack(state, 'features', 2 if two_d else 1, 'dropout')
     fc = Sequential(state, 'fc', ['flatten', 'linear', 'relu', 'dropout'])
     return lambda x: fc(features(x))
 
 
 def _pdr_bilstm(state: StateDict) -> Layer:
-    """PdrBiLstm: a bidirectional LSTM over time, [mean over time, last step], Linear, ReLU."""
-    lstm = Lstm(state, 'lstm')
+    """PdrBiLstm: the LSTM embedding, then Linear, ReLU."""
+    embed = _bilstm_embedding(state)
     fc = Sequential(state, 'fc', ['linear', 'relu', 'dropout'])
-
-    def trunk(x: np.ndarray) -> np.ndarray:
-        out = lstm(x.transpose(0, 2, 1))  # (B, n, 2 * hidden)
-        return fc(np.concatenate([out.mean(axis=1), out[:, -1]], axis=1))
-    return trunk
+    return lambda x: fc(embed(x))
 
 
 def pdr_net(arch: str, input_kind: str, state: Mapping[str, object]) -> PdrNet:
@@ -263,6 +273,47 @@ def pdr_net(arch: str, input_kind: str, state: Mapping[str, object]) -> PdrNet:
         return PdrNet(build(), sd)
     except ValueError as exc:
         raise ValueError(f'{what}: {exc}') from None
+
+
+class SegmentPdrNet:
+    """Numpy twin of core.pdr.models.SegmentPdrNet: the window body (the convolutions or the
+    LSTM embedding), Linear + ReLU over [embedding, side scalars], the heads `gain`, `angle`,
+    `activity`, and the optional heading-history branch (Flatten, Linear, Tanh, Linear) for
+    the correction. __call__(x, side, history) -> (gain (B,), angle (B,), correction (B,),
+    activity logits (B, 2)), as the torch forward."""
+
+    def __init__(self, arch: str, state: StateDict) -> None:
+        if arch == 'cnn':
+            self.embed = _conv_stack(state, 'body', 1, 'flatten')
+        elif arch == 'bilstm':
+            self.embed = _bilstm_embedding(state)
+        else:
+            raise ValueError('no numpy twin in core.nn_infer')
+        self.fc = Sequential(state, 'fc', ['linear', 'relu'])
+        self.gain, self.angle, self.activity = (Linear(state, name)
+                                                for name in ('gain', 'angle', 'activity'))
+        self.history = (Sequential(state, 'history', ['flatten', 'linear', 'tanh', 'linear'])
+                        if 'history.1.weight' in state.arrays else None)
+        state.check_all_used()
+
+    def __call__(self, x: np.ndarray, side: np.ndarray, history: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        x = np.asarray(x, DTYPE)
+        h = self.fc(np.concatenate([self.embed(x), np.asarray(side, DTYPE)], axis=1))
+        if self.history is not None and history is not None:
+            corr = self.history(np.asarray(history, DTYPE))[:, 0]
+        else:
+            corr = np.zeros(len(x), DTYPE)
+        return self.gain(h)[:, 0], self.angle(h)[:, 0], corr, self.activity(h)
+
+
+def segment_pdr_net(arch: str, state: Mapping[str, object]) -> SegmentPdrNet:
+    """The numpy twin of core.pdr.models.build_segment_model(arch, ...) with these weights;
+    ValueError when there is none or the weights do not fit it."""
+    try:
+        return SegmentPdrNet(arch, StateDict(state))
+    except ValueError as exc:
+        raise ValueError(f'segment deep PDR {arch!r}: {exc}') from None
 
 
 def recurrence_plots(x: np.ndarray, eps: float) -> np.ndarray:
