@@ -33,7 +33,7 @@ from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
-RATE1_S = 60.0
+RATE1_S = 30.0
 
 
 def say(msg: str) -> None:

@@ -1,6 +1,7 @@
 """The numpy twins of the networks (core.nn_infer) equal torch within 1e-6 on every window:
-each layer, every architecture `core.pdr.models.build_model` makes (random weights, synthetic
-and real windows), the predictor end to end; a twin that misses a layer fails at load."""
+each layer, every architecture `core.pdr.models.build_model` and `build_segment_model` make
+(random weights, synthetic and real windows), the predictor end to end; a twin that misses a
+layer fails at load."""
 
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ import torch
 from torch import nn
 
 from ipin_loc_nodes.core import nn_infer
-from ipin_loc_nodes.core.pdr.features import N_FEATURES, pdr_features
-from ipin_loc_nodes.core.pdr.models import ARCHS, INPUTS, build_model
+from ipin_loc_nodes.core.pdr.features import HEADING_HISTORY, N_FEATURES, SIDE, pdr_features
+from ipin_loc_nodes.core.pdr.models import ARCHS, INPUTS, build_model, build_segment_model
 from ipin_loc_nodes.core.pdr.predictor import (
     PdrModel,
     PdrPredictor,
@@ -46,6 +47,8 @@ def _buildable() -> list[tuple[str, str]]:
 
 
 ARCHITECTURES = _buildable()
+# (arch, heading-history length): every segment model build_segment_model makes
+SEGMENT_ARCHITECTURES = [(arch, hist) for arch in ARCHS for hist in (0, 6)]
 
 
 @pytest.fixture(autouse=True, scope='module')
@@ -120,6 +123,59 @@ def test_twin_equals_torch_on_every_real_window(arch, kind, real_features):
         got = twin(numpy_input(x, kind, 0.5))
         worst = max(worst, *(float(np.max(np.abs(g - r))) for r, g in zip(ref, got)))
     assert worst <= TOL, f'{len(real_features)} windows, worst |numpy - torch| {worst:.2e}'
+
+
+def _segment_net(arch: str, hist: int, seed: int) -> nn.Module:
+    torch.manual_seed(seed)
+    net = build_segment_model(arch, N_FEATURES, N, len(SIDE),
+                              (hist, len(HEADING_HISTORY)) if hist else None).eval()
+    with torch.no_grad():  # the heads start at zero: random weights test them too
+        for p in net.parameters():
+            if not p.any():
+                p.normal_(0.0, 0.3)
+    return net
+
+
+def _segment_inputs(n: int, hist: int, seed: int):
+    rng = np.random.default_rng(seed)
+    return (_synthetic_features(n, seed), rng.normal(0, 1, (n, len(SIDE))).astype(np.float32),
+            rng.normal(0, 1, (n, hist, len(HEADING_HISTORY))).astype(np.float32) if hist
+            else None)
+
+
+def _assert_segment_equal(net: nn.Module, twin, inputs) -> float:
+    with torch.inference_mode():
+        ref = net(*(None if a is None else torch.from_numpy(a) for a in inputs))
+    got = twin(*inputs)
+    assert len(got) == len(ref), 'the twin has other heads than the torch network'
+    worst = 0.0
+    for r, g in zip(ref, got):
+        assert g.shape == tuple(r.shape)
+        worst = max(worst, float(np.max(np.abs(g - r.double().numpy()))))
+    assert worst <= TOL
+    return worst
+
+
+@pytest.mark.parametrize('arch,hist', SEGMENT_ARCHITECTURES)
+@pytest.mark.parametrize('seed', [0, 1])
+def test_segment_twin_equals_torch_on_random_weights(arch, hist, seed):
+    net = _segment_net(arch, hist, seed)
+    twin = nn_infer.segment_pdr_net(arch, _numpy_state(net))
+    inputs = _segment_inputs(12, hist, seed)
+    _assert_segment_equal(net, twin, inputs)
+    for i in range(3):  # one window at a time, as the predictor runs it
+        _assert_segment_equal(net, twin, tuple(None if a is None else a[i:i + 1]
+                                               for a in inputs))
+
+
+@pytest.mark.parametrize('arch', ARCHS)
+def test_segment_twin_equals_torch_on_every_real_window(arch, real_features):
+    net = _segment_net(arch, 6, 9)
+    twin = nn_infer.segment_pdr_net(arch, _numpy_state(net))
+    _, side, hist = _segment_inputs(len(real_features), 6, 9)
+    for i in range(len(real_features)):
+        _assert_segment_equal(net, twin, (real_features[i:i + 1], side[i:i + 1],
+                                          hist[i:i + 1]))
 
 
 @pytest.mark.parametrize('bidirectional', [False, True])
