@@ -44,7 +44,7 @@ from ipin_loc_nodes.runtime.domain_lease import DomainBusyError, lease_domain
 from ipin_loc_nodes.runtime.listener import Listeners, RunListener
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 
-READY_TIMEOUT_S = 120.0  # node start-up (torch import, model load) on a busy 2-core machine
+READY_TIMEOUT_S = 120.0  # node start-up (imports, model load) on a busy 2-core machine
 ACK_TIMEOUT_S = 300.0  # the player's wait for the graph to take its last messages
 STALL_S = 20.0  # after the player: give up when no node has received anything for this long
 
@@ -370,8 +370,7 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
         try:
             what = (f'{len(phones)} graphs of five nodes' if len(phones) > 1
                     else 'the five nodes') + (' in one process' if single else '')
-            say(f'starting {what} on ROS_DOMAIN_ID {domain_id} (torch and the model load: a '
-                'few seconds)')
+            say(f'starting {what} on ROS_DOMAIN_ID {domain_id}')
             for graph in graphs:
                 graph.start()
             # The logs are converted while the nodes start (imports, model): this process
