@@ -10,7 +10,10 @@ its module alone (`python -c 'import ipin_loc_nodes.<node>'`): where the time go
 checkouts (--repo, each with its own .venv) are measured in turn, `--repeat` times, so their
 ratio comes from one run on one machine load; the median of the repeats is reported.
 
-    benchmarks/bench_startup.py --model M [--repo PATH ...] [--repeat 3] [--nodes]
+    benchmarks/bench_startup.py --model M [--repo PATH[:MODEL] ...] [--repeat 3] [--nodes]
+
+(a checkout's own MODEL: a bundle of its format, e.g. one written before the deep PDR's .npz
+for a checkout that reads only that)
 """
 
 from __future__ import annotations
@@ -146,9 +149,12 @@ def import_alone(repo: Path, node: str, env: dict[str, str]) -> float:
 
 
 def measure(repos: list[Path], model: Path, repeat: int, nodes: bool,
-            say=lambda _m: None) -> dict[Path, dict[str, float]]:
+            say=lambda _m: None, models: dict[Path, Path] | None = None
+            ) -> dict[Path, dict[str, float]]:
     """Median seconds per repo: 'five processes', 'single process' (probe-ready), their
-    'last ready line', and with `nodes` 'alone <node>' / 'import <node>'."""
+    'last ready line', and with `nodes` 'alone <node>' / 'import <node>'; `models`: a repo's
+    own bundle instead of `model`."""
+    models = models or {}
     from ipin_loc_nodes.runtime.dds_profile import use_profile
     from ipin_loc_nodes.runtime.domain_lease import lease_domain
 
@@ -163,15 +169,16 @@ def measure(repos: list[Path], model: Path, repeat: int, nodes: bool,
             for i in range(repeat):
                 for repo in repos:  # interleaved: the same machine load for each
                     got = samples[repo]
+                    model_of = models.get(repo, model)
                     for single, name in ((False, 'five processes'), (True, 'single process')):
-                        ready, line = graph_startup(repo, model, probe, single, env)
+                        ready, line = graph_startup(repo, model_of, probe, single, env)
                         got.setdefault(name, []).append(ready)
                         got.setdefault(f'{name}, last ready line', []).append(line)
                         say(f'{repo.name} #{i + 1} {name}: ready {ready:.2f} s')
                     if nodes:
                         for node in NODES:
                             got.setdefault(f'alone {node}', []).append(
-                                node_alone(repo, model, node, env))
+                                node_alone(repo, model_of, node, env))
                             got.setdefault(f'import {node}', []).append(
                                 import_alone(repo, node, env))
         finally:
@@ -182,14 +189,20 @@ def measure(repos: list[Path], model: Path, repeat: int, nodes: bool,
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--model', type=Path, required=True)
-    parser.add_argument('--repo', type=Path, action='append',
-                        help='checkout with its .venv (repeat; default: this one)')
+    parser.add_argument('--repo', action='append',
+                        help='checkout with its .venv, PATH or PATH:MODEL (repeat; default: '
+                        'this one)')
     parser.add_argument('--repeat', type=int, default=3)
     parser.add_argument('--nodes', action='store_true', help='also each node alone')
     args = parser.parse_args()
-    repos = [r.resolve() for r in (args.repo or [REPO])]
+    repos, models = [], {}
+    for item in args.repo or [str(REPO)]:
+        path, _, own = item.partition(':')
+        repos.append(Path(path).resolve())
+        if own:
+            models[repos[-1]] = Path(own).resolve()
     result = measure(repos, args.model.resolve(), args.repeat, args.nodes,
-                     lambda m: print(f'[startup] {m}', file=sys.stderr, flush=True))
+                     lambda m: print(f'[startup] {m}', file=sys.stderr, flush=True), models)
     keys = list(next(iter(result.values())))
     print(f'| seconds (median of {args.repeat}) | ' + ' | '.join(str(r) for r in repos) + ' |')
     print('| --- |' + ' ---: |' * len(repos))
