@@ -73,7 +73,7 @@ def _variant_bundle(model: Model, out_dir: Path, train_logs: list[SensorLog], v:
     pdr = train_pdr(train_logs, base.frame, pdr_config, progress=progress,
                     step_model=model.weinberg_config())
     comps = dict(base.components)
-    comps['pdr'] = Component(*pdr.model_state())
+    comps['pdr'] = Component(*pdr.model_state(), arrays=True)
     manifest = {k: v_ for k, v_ in base.manifest.items()
                 if k not in ('components', 'format_version', 'created_utc')}
     manifest['train_config'] = {**manifest.get('train_config', {}),
