@@ -6,7 +6,10 @@ where one applies; the QoS mode is the read-only `qos` parameter (`declare_qos`)
 publisher is a `GuardedPublisher`, whose publish never raises out of a callback; the model
 bundle is resolved once (`load_model`), every message is counted
 (`diagnostics.NodeDiagnostics`), and start-up failures end the process with one clear line
-and a non-zero exit status instead of a traceback.
+and a non-zero exit status instead of a traceback. Every node is a `GuardedNode`: an
+exception in one of its callbacks (a message no decoder foresaw) is counted and logged as a
+drop and the node goes on; while the context shuts down (the end of a run, SIGINT, SIGTERM),
+what fails because of it is not reported at all, so a stop never logs FATAL or a traceback.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import os
+import signal
 import sys
 import threading
 import typing
@@ -47,6 +52,48 @@ from ipin_loc_nodes.diagnostics import NodeDiagnostics
 
 class StartupError(RuntimeError):
     """A node cannot start (missing or invalid model / parameter file): one line for the user."""
+
+
+class GuardedNode(Node):
+    """A Node whose subscription and timer callbacks never end the process.
+
+    An exception out of a callback is counted on /diagnostics ('callback_error', when the
+    node has its NodeDiagnostics as `diag`; else logged, at most once per WARN period) and
+    the node serves the next message. One raised because the context is shutting down (a
+    publisher whose context is gone under a timer) is the end of the node, not an error: it
+    is dropped without a word, as a KeyboardInterrupt then is (the spin loop ends on the
+    context)."""
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        guarded = self._guarded_callback(callback, topic)
+        return super().create_subscription(msg_type, topic, guarded, qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        guarded = self._guarded_callback(callback, 'timer')
+        return super().create_timer(timer_period_sec, lambda: guarded(None), *args, **kwargs)
+
+    def _guarded_callback(self, callback, what: str):
+        def guarded(msg) -> None:
+            try:
+                callback() if msg is None else callback(msg)
+            except KeyboardInterrupt:
+                if self.context.ok():
+                    raise
+            except Exception as exc:
+                if self.context.ok():
+                    self._callback_failed(what, exc)
+        return guarded
+
+    def _callback_failed(self, what: str, exc: Exception) -> None:
+        if os.environ.get('IPIN_LOC_DEBUG'):
+            raise exc
+        detail = f'{what}: {type(exc).__name__}: {str(exc)[:200]}'
+        diag = getattr(self, 'diag', None)
+        if diag is not None:
+            diag.drop('callback_error', detail)
+        else:
+            self.get_logger().error(f'callback failed ({detail}); going on',
+                                    throttle_duration_sec=5.0)
 
 
 def relative(topic: str) -> str:
@@ -172,6 +219,7 @@ class GuardedPublisher:
 
     def __init__(self, node: Node, msg_type, topic: str, qos_profile, diag: NodeDiagnostics,
                  retries: int = 0, watch: bool = False) -> None:
+        self.context = node.context
         self.topic = topic
         self.retries = retries
         self.diag = diag
@@ -188,6 +236,8 @@ class GuardedPublisher:
             try:
                 self.publisher.publish(msg)
             except (RuntimeError, OSError) as exc:  # rclpy's RCLError is a RuntimeError
+                if not self.context.ok():
+                    return False  # shutting down: nothing to report, nobody to tell
                 error = exc
                 continue
             self.diag.sent(self.topic)
@@ -247,20 +297,38 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
         return 2
     node = None
     try:
-        node = node_cls()
+        try:
+            node = node_cls()
+        except (KeyboardInterrupt, ExternalShutdownException, StartupError, BundleError):
+            raise
+        except Exception as exc:  # a bug, or a bundle no check foresaw: one line
+            if os.environ.get('IPIN_LOC_DEBUG'):
+                raise
+            raise StartupError(f'{type(exc).__name__}: {exc}') from None
         executor = make_executor(node)
         node.get_logger().info('ready')  # start-up (imports, model) is done
         spin(executor)
-    except StartupError as exc:
+    except (StartupError, BundleError) as exc:  # a component read on first use: BundleError
         print(f'{_node_name(node_cls)}: cannot start: {exc}', file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_further_interrupts()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def ignore_further_interrupts() -> None:
+    """The node is ending: a second SIGINT (Ctrl-C reaches the whole process group, then the
+    graph's stop() sends its own) must not raise a KeyboardInterrupt into the clean-up (a
+    traceback from torch's exit handlers). SIGTERM and SIGKILL still end the process."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread (a node run inside a test): nothing to do
+        pass
 
 
 EXECUTORS = ('events', 'single')
@@ -303,6 +371,9 @@ def spin(executor) -> None:
             executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
     except ExternalShutdownException:
         pass
+    except KeyboardInterrupt:
+        if executor.context.ok():
+            raise
     except Exception:
         if executor.context.ok():  # a real error, not the shutdown
             raise

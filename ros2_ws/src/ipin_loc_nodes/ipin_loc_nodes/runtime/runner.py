@@ -36,7 +36,7 @@ from ipin_loc_nodes.bag.player import PlayError, PlayOptions, PlayStats, play
 from ipin_loc_nodes.bag.reader import iter_raw_messages, read_summary
 from ipin_loc_nodes.core.projection import check_start_in_model_area
 from ipin_loc_nodes.data.estimates import Estimates, write_est_csv
-from ipin_loc_nodes.data.getsensordata import SensorLog, parse_logfile
+from ipin_loc_nodes.data.getsensordata import summarize_logfile
 from ipin_loc_nodes.data.landmarks import first_landmark_pose
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.runtime.dds_profile import use_profile
@@ -93,12 +93,11 @@ def expected_rows(t0: float, t_end: float, period_s: float) -> int:
 @dataclass
 class RunInput:
     """One log, checked: what the player plays and where the log ends as the batch path sees
-    it. A .txt is parsed (`parsed`) and converted to `mcap` by `convert_input`."""
+    it. A .txt is converted to `mcap` by `convert_input`."""
 
     log: Path
     t_end: float
     mcap: Path | None = None  # the .mcap itself, or the conversion once it is written
-    parsed: SensorLog | None = None
 
 
 def check_input(log: Path, model: Model) -> RunInput:
@@ -107,9 +106,10 @@ def check_input(log: Path, model: Model) -> RunInput:
     players feed). t_end: the .txt's end, or the last message of an .mcap."""
     try:
         if log.suffix != '.mcap':
-            parsed = parse_logfile(log)
-            _, x0, y0, _ = first_landmark_pose(parsed, model.frame)
-            checked = RunInput(log, quantize_seconds(parsed.t_end), parsed=parsed)
+            summary = summarize_logfile(log)  # flat memory; convert reads it again, as flat
+            summary.require_motion_sensors()
+            _, x0, y0, _ = first_landmark_pose(summary, model.frame)
+            checked = RunInput(log, quantize_seconds(summary.t_end))
         else:
             summary = read_summary(log)
             if topics.INITIAL_POSE not in summary.topics:
@@ -130,13 +130,12 @@ def convert_input(checked: RunInput, model: Model, workdir: Path) -> Path:
     if checked.mcap is None:
         mcap = workdir / (checked.log.stem + '.mcap')
         try:
-            convert(checked.log, mcap, datum=model.frame, datum_source='model',
-                    parsed=checked.parsed)
+            convert(checked.log, mcap, datum=model.frame, datum_source='model')
         except OSError as exc:
             raise RunError(f'{checked.log}: {exc}') from None
         except ValueError as exc:  # LogfileError: names the file
             raise RunError(str(exc)) from None
-        checked.mcap, checked.parsed = mcap, None  # the parse is no longer needed
+        checked.mcap = mcap
     return checked.mcap
 
 
