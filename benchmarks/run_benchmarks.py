@@ -30,6 +30,7 @@ import importlib
 import json
 import os
 import re
+import shutil
 import signal
 import struct
 import subprocess
@@ -720,6 +721,8 @@ def main() -> int:
     parser.add_argument('--phones-start', type=int, default=20)
     parser.add_argument('--phones-trials', type=int, default=3)
     parser.add_argument('--max-phones', type=int, default=38)
+    parser.add_argument('--keep-scratch', action='store_true',
+                        help="keep the scratch folder (model, CSVs, failed runs' output)")
     args = parser.parse_args()
 
     from ipin_loc_nodes.offline.training import find_logs
@@ -773,6 +776,8 @@ def main() -> int:
     text = write_results(args.out, rows, source, started, load0)
     print()
     print(text)
+    if not args.keep_scratch:
+        shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
 
