@@ -776,7 +776,10 @@ def main() -> int:
     text = write_results(args.out, rows, source, started, load0)
     print()
     print(text)
-    if not args.keep_scratch:
+    failed = any('did not finish' in r.value or 'FAILED' in r.how for r in rows)
+    if args.keep_scratch or failed:  # a failed run's output is kept there
+        say(f'scratch kept: {tmp}')
+    else:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
 
