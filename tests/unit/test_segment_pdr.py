@@ -130,6 +130,7 @@ def synthetic_sequences(n_logs: int = 4, n: int = 80, seed: int = 0, gain: float
             share[s, a:b] = 1.0
         out.append(LogSequence(
             name=f'synthetic{i}', phone='phone A' if i % 2 else 'phone B',
+            t_end=10.0 + 0.5 * np.arange(n),
             features=np.stack(feats), side=np.stack(side), history=None,
             step_length=length, heading=heading, walking=walking, labelled=np.ones(n, bool),
             step_disp=steps, xy=np.cumsum(steps, axis=0), floor=np.zeros(n, int),

@@ -439,6 +439,7 @@ class LogSequence:
 
     name: str
     phone: str
+    t_end: np.ndarray  # (N,) window ends (s)
     features: np.ndarray  # (N, 13, n) float32, heading-frame features
     side: np.ndarray  # (N, N_SIDE) float32
     history: np.ndarray | None  # (N, H, N_HISTORY) float32 (None: no correction head)
@@ -513,7 +514,7 @@ def prepare_sequence(log: SensorLog, frame: LocalFrame, config: PdrTrainConfig,
     xy, floor, _ = pseudo_positions(log, frame, t_end - window.stride_s / 2, 'steps', step_t)
     idx = np.flatnonzero(use)
     return LogSequence(
-        name=str(log.path), phone=log.phone_model,
+        name=str(log.path), phone=log.phone_model, t_end=t_end[idx],
         features=np.stack(feats)[idx], side=np.stack(side)[idx],
         history=np.stack(hist)[idx] if hist else None,
         step_length=np.asarray(length)[idx], heading=np.asarray(heading)[idx],
