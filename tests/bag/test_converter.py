@@ -159,15 +159,17 @@ def test_byte_identical_on_repeat(converted, tmp_path):
     assert again.read_bytes() == out.read_bytes()
 
 
-def test_datum_options_and_metadata(sim_logfile, tmp_path):
+def test_datum_options_and_metadata(sim_dir, tiny_bundle, tmp_path):
+    sim_logfile = sim_dir / 'sim_test_01.txt'  # the building tiny_bundle was trained in
     frame = LocalFrame(35.95, 4.517, 3.5)
-    model = tmp_path / 'model'
-    model.mkdir()
-    (model / 'manifest.json').write_text(json.dumps({'frame': frame.to_dict()}))
-    assert datum_from_model(model) == frame
+    fake = tmp_path / 'model'
+    fake.mkdir()
+    (fake / 'manifest.json').write_text(json.dumps({'frame': frame.to_dict()}))
+    assert datum_from_model(fake) == frame
+    frame = datum_from_model(tiny_bundle)
     out = tmp_path / 'model.mcap'
-    rc = subprocess.run([IPIN_LOC, 'convert', str(sim_logfile), str(out), '--model', str(model)],
-                        capture_output=True, text=True)
+    rc = subprocess.run([IPIN_LOC, 'convert', str(sim_logfile), str(out), '--model',
+                         str(tiny_bundle)], capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     summary = read_summary(out)
     assert LocalFrame.from_dict(json.loads(summary.metadata['ipin_loc']['datum'])) == frame
@@ -175,7 +177,7 @@ def test_datum_options_and_metadata(sim_logfile, tmp_path):
     (_, init), = _read_anyreader(out)[topics.INITIAL_POSE]
     x, y = frame.to_enu(log.posi[0, 2], log.posi[0, 3])
     assert (init.pose.pose.position.x, init.pose.pose.position.y) == (float(x), float(y))
-    assert init.pose.pose.position.z == log.posi[0, 4] * 3.5
+    assert init.pose.pose.position.z == log.posi[0, 4] * frame.floor_height_m
 
     assert parse_datum('35.95,4.517') == LocalFrame(35.95, 4.517)
     for bad in ('35.95', 'a,b', '95,0', 'nan,1'):
@@ -183,6 +185,16 @@ def test_datum_options_and_metadata(sim_logfile, tmp_path):
             parse_datum(bad)
     with pytest.raises(ConvertError, match='manifest.json'):
         datum_from_model(tmp_path)
+
+
+def test_convert_with_a_model_refuses_a_log_of_another_building(other_building_log,
+                                                                tiny_bundle, tmp_path):
+    out = tmp_path / 'elsewhere.mcap'
+    rc = subprocess.run([IPIN_LOC, 'convert', str(other_building_log), str(out), '--model',
+                         str(tiny_bundle)], capture_output=True, text=True)
+    assert rc.returncode == 1 and not out.exists()
+    assert rc.stderr.startswith('ipin-loc convert: initial pose') and 'another building' in \
+        rc.stderr and rc.stderr.rstrip().endswith(str(other_building_log)), rc.stderr
 
 
 def test_folder_conversion_and_tool_script(sim_logfile, tmp_path):
@@ -200,7 +212,8 @@ def test_folder_conversion_and_tool_script(sim_logfile, tmp_path):
 
     out = tmp_path / 'tool.mcap'
     rc = subprocess.run([sys.executable, str(REPO / 'tools' / 'logfile_to_mcap.py'),
-                         str(logs / 'a.txt'), str(out)], capture_output=True, text=True, cwd=REPO)
+                         str(logs / 'a.txt'), str(out), '--log-frame'], capture_output=True,
+                        text=True, cwd=REPO)
     assert rc.returncode == 0, rc.stderr
     assert 'first landmark' in rc.stdout
     convert(logs / 'a.txt', tmp_path / 'direct.mcap')
@@ -239,8 +252,8 @@ def test_no_ahrs_no_landmarks(tmp_path):
 def test_bad_input_clear_error(tmp_path):
     bad = tmp_path / 'bad.txt'
     bad.write_text('% header only\nFOO;1;2\n')
-    rc = subprocess.run([IPIN_LOC, 'convert', str(bad), str(tmp_path / 'bad.mcap')],
-                        capture_output=True, text=True)
+    rc = subprocess.run([IPIN_LOC, 'convert', str(bad), str(tmp_path / 'bad.mcap'),
+                         '--log-frame'], capture_output=True, text=True)
     assert rc.returncode == 1
     assert 'bad.txt' in rc.stderr and 'no usable sensor line' in rc.stderr
     assert not list(tmp_path.glob('*.mcap*')), 'no half-written output'

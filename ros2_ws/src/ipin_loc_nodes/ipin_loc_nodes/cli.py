@@ -1,7 +1,9 @@
 """`ipin-loc <command>`: the single command-line entry point.
 
 Only the chosen command's module is imported (commands load torch or rclpy), so `ipin-loc
---help` answers at once.
+--help` answers at once. One style for every command: every option has help text and shows its
+default, a usage error exits 2 and a failure 1, each with one line `ipin-loc CMD: what went
+wrong: where` on stderr (commands/errors.py).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import argparse
 import importlib
 import os
 import sys
+from importlib.metadata import PackageNotFoundError, version
 
 from ipin_loc_nodes.commands.errors import CommandError
 
@@ -37,17 +40,51 @@ def command_module(name: str):
     return importlib.import_module(f'ipin_loc_nodes.commands.{name.replace("-", "_")}')
 
 
+def package_version() -> str:
+    try:
+        return version('ipin_loc_nodes')
+    except PackageNotFoundError:  # a source tree that was never installed
+        return 'unknown'
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the command docstrings' paragraphs and adds '(default: X)' to every option whose
+    help does not say its default already (a None or False default says nothing)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ''
+        default = action.default
+        says_nothing = default is None or default is False or default == argparse.SUPPRESS \
+            or (isinstance(default, (str, list, tuple)) and not default)
+        if 'default' in text or says_nothing or not action.option_strings:
+            return text
+        shown = action.default
+        if isinstance(shown, (list, tuple)):
+            shown = ' '.join(map(str, shown))
+        return f'{text} (default: {str(shown).replace("%", "%%")})'
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with the one error line: `ipin-loc CMD: what went wrong`, exit status 2."""
+
+    def error(self, message: str):
+        self.print_usage(sys.stderr)
+        self.exit(2, f'{self.prog}: {message}\n')
+
+
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser; the arguments of the command named in argv (all of them when None)."""
-    parser = argparse.ArgumentParser(
-        prog='ipin-loc',
+    parser = Parser(
+        prog='ipin-loc', formatter_class=HelpFormatter,
         description='Smartphone indoor localization as a ROS 2 graph: deep PDR + WiFi VAE + '
         'Kalman fusion + map-free projection.',
     )
-    sub = parser.add_subparsers(dest='command', metavar='<command>', required=True)
+    parser.add_argument('--version', action='version', version=f'ipin-loc {package_version()}')
+    sub = parser.add_subparsers(dest='command', metavar='<command>', required=True,
+                                parser_class=Parser)
     chosen = set(COMMANDS) if argv is None else {a for a in argv if a in COMMANDS}
     for name, text in COMMANDS.items():
-        cmd = sub.add_parser(name, help=text)
+        cmd = sub.add_parser(name, help=text, formatter_class=HelpFormatter)
         if name in chosen:
             module = command_module(name)
             cmd.description = module.__doc__
@@ -58,6 +95,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:  # bare `ipin-loc`: the list of commands
+        build_parser([]).print_help()
+        return 0
     args = build_parser(argv[:1] if argv and not argv[0].startswith('-') else []).parse_args(argv)
     try:
         return int(args._run(args) or 0)

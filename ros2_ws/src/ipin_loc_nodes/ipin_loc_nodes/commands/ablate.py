@@ -10,10 +10,10 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
+from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
 from ipin_loc_nodes.offline.ablation import format_rows, rows_json, run_ablation
 from ipin_loc_nodes.offline.training import TrainConfig, find_logs, load_logs, split_validation
 
@@ -26,21 +26,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='folder of GetSensorData logs (default: ../shared/data/ipin2023/'
                         'logfiles next to the repository)')
     parser.add_argument('--val-pattern', default='repetition03', metavar='TEXT',
-                        help='logs whose name contains TEXT are validation (default '
-                        '%(default)s); the others train')
+                        help='logs whose name contains TEXT are validation; the others train')
     parser.add_argument('--out', default='out/ablation', metavar='DIR',
                         help='where models, ablation.md, ablation.json and trajectories/ go')
-    parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs (30)')
-    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs')
+    parser.add_argument('--seed', type=int, default=0, help='training seed')
 
 
 def run(args: argparse.Namespace) -> int:
     data = Path(args.data)
+    if args.epochs < 1:
+        raise UsageError(f'--epochs must be >= 1, got {args.epochs}')
     if not data.is_dir():
-        print(f'ipin-loc ablate: {data}: no such folder of logs', file=sys.stderr)
-        return 2
+        raise CommandError('no such folder of logs', data)
     train_paths, val_paths = split_validation(find_logs([data]), args.val_pattern)
-    train, val = load_logs(train_paths), load_logs(val_paths)
+    if not train_paths or not val_paths:
+        raise CommandError(f'need training logs and validation logs (names with '
+                           f'{args.val_pattern!r})', data)
+    try:
+        train, val = load_logs(train_paths), load_logs(val_paths)
+    except ValueError as exc:
+        raise failure(exc) from None
     print(f'[ablate] {len(train)} training logs, {len(val)} validation logs '
           f'({sum(len(v.posi) - 1 for v in val)} scored landmarks)')
     started = time.perf_counter()

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
+from ipin_loc_nodes.commands.options import add_simulation_options, positive, speed_options
 from ipin_loc_nodes.data.estimates import read_est_csv
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.landmarks import landmarks_of
@@ -47,22 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', default='demo_out', metavar='DIR', help='work folder')
     parser.add_argument('--seed', type=int, default=0, help='simulator and training seed')
     parser.add_argument('--epochs', type=int, default=30, help='max deep PDR epochs')
-    parser.add_argument('--rate', type=float, metavar='R',
-                        help='replay speed for the graph (default: --max)')
+    speed_options(parser, None, 'replay as fast as the graph takes it')
     parser.add_argument('--max-test-logs', type=int, default=None, metavar='N',
                         help='stream at most N test logs (default: all)')
+    parser.add_argument('--markdown', type=Path, metavar='FILE',
+                        help='also write the table of results as Markdown '
+                        '(benchmarks/eval_demo.py copies it into benchmarks/RESULTS.md)')
     sim = parser.add_argument_group('simulated data (without --data)')
-    sim.add_argument('--train-walks', type=int, default=16, metavar='K',
-                     help='simulated training walks (default 16)')
-    sim.add_argument('--test-walks', type=int, default=3, metavar='M',
-                     help='simulated test walks, each streamed through the graph (default 3)')
-    sim.add_argument('--walk-duration', type=float, default=200.0, metavar='S',
-                     help='approximate length of each simulated walk in seconds, including '
-                     'the 40-80 s calibration phase (default 200)')
-    sim.add_argument('--route-repeats', type=int, default=4, metavar='R',
-                     help='training walks per route, like the repetitions of a real trial; '
-                     'each test walk repeats a training route (default 4; 1: every walk '
-                     'on a route of its own)')
+    add_simulation_options(sim, train_walks=16, test_walks=3, route_repeats=4)
 
 
 def _step(n: int, total: int, text: str) -> None:
@@ -71,19 +65,22 @@ def _step(n: int, total: int, text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    positive('--rate', args.rate)
+    if args.epochs < 1:
+        raise UsageError(f'--epochs must be >= 1, got {args.epochs}')
+    out = Path(args.out)  # created by the first step that writes into it, once args are good
     total = 5
     if args.data:
         data = Path(args.data)
-        if data.is_dir() and not any(data.glob('*.txt')) and (data / 'logfiles').is_dir():
+        if not data.is_dir():
+            raise CommandError('no such folder of logs', data)
+        if not any(data.glob('*.txt')) and (data / 'logfiles').is_dir():
             data = data / 'logfiles'  # the dataset folder of ../shared/data/ipin2023/README.md
+        train_paths, test_paths = split_validation(find_logs([data]), args.val_pattern)
+        if not train_paths or not test_paths:
+            raise CommandError(f'need training logs and test logs (names with '
+                               f'{args.val_pattern!r})', data)
         _step(1, total, f'logs from {data}')
-        try:
-            train_paths, test_paths = split_validation(find_logs([data]), args.val_pattern)
-        except FileNotFoundError as exc:
-            print(f'ipin-loc demo: {exc}', file=sys.stderr)
-            return 2
     else:
         _step(1, total, f'simulating a building and {args.train_walks + args.test_walks} walks '
               f'(seed {args.seed})')
@@ -91,16 +88,14 @@ def run(args: argparse.Namespace) -> int:
             paths = simulate(out / 'sim', seed=args.seed, n_train=args.train_walks,
                              n_test=args.test_walks, duration_s=args.walk_duration,
                              route_repeats=args.route_repeats)
-        except ValueError as exc:
-            print(f'ipin-loc demo: {exc}', file=sys.stderr)
-            return 2
+        except ValueError as exc:  # checked before anything is written
+            raise UsageError(str(exc)) from None
         train_paths = [p for p in paths if 'train' in p.name]
         test_paths = [p for p in paths if 'test' in p.name]
+        if not train_paths or not test_paths:
+            raise UsageError('need at least one training walk and one test walk')
     if args.max_test_logs:
         test_paths = test_paths[:args.max_test_logs]
-    if not train_paths or not test_paths:
-        print('ipin-loc demo: need training and test logs', file=sys.stderr)
-        return 2
     print(f'{len(train_paths)} training logs, {len(test_paths)} test logs')
 
     _step(2, total, 'training deep PDR, WiFi VAE, baselines and projection paths')
@@ -109,7 +104,11 @@ def run(args: argparse.Namespace) -> int:
     # (Weinberg, README "Accuracy"); on the simulator's walks the network is the better one
     # (demo graph p75 3.00 m with it, 4.84 m with Weinberg; README "The demo").
     default_pdr = TrainConfig.default_pdr if args.data else 'deep'
-    train_bundle(load_logs(train_paths), model,
+    try:
+        logs = load_logs(train_paths)
+    except ValueError as exc:
+        raise failure(exc) from None
+    train_bundle(logs, model,
                  TrainConfig(pdr_epochs=args.epochs, seed=args.seed, default_pdr=default_pdr))
 
     _step(3, total, 'streaming each test log through the ROS 2 graph (ipin-loc run)')
@@ -121,11 +120,11 @@ def run(args: argparse.Namespace) -> int:
         cmd = [sys.executable, '-m', 'ipin_loc_nodes.cli', 'run', '--model', str(model),
                '--log', str(p), '--out', str(est_dir / f'{p.stem}.csv'), '--quiet', *speed]
         if subprocess.call(cmd) != 0:
-            print(f'ipin-loc demo: streaming run failed on {p}', file=sys.stderr)
-            return 1
+            raise CommandError('the streaming run failed', p)
 
     _step(4, total, 'scoring every stage (batch replay of the same core objects)')
-    loc = Localizer.from_model(Model.load(model))
+    bundle = Model.load(model)
+    loc = Localizer.from_model(bundle)
     per_log, max_diff = [], 0.0
     png_dir = out / 'trajectories'
     for p in test_paths:
@@ -147,14 +146,23 @@ def run(args: argparse.Namespace) -> int:
     _step(5, total, 'results')
     stats = pooled(per_log)
     stats['graph'] = ErrorStats.of(np.concatenate([d['graph'] for d in per_log]))
-    names = {'pdr': 'deep PDR alone', 'wifi': 'WiFi VAE alone', 'kf': 'Kalman fusion',
+    pdr_name = 'deep PDR' if bundle.default_pdr == 'deep' else 'Weinberg PDR'
+    names = {'pdr': f'{pdr_name} alone', 'wifi': 'WiFi VAE alone', 'kf': 'Kalman fusion',
              'projected': 'KF + projection (batch)', 'graph': 'ROS 2 graph output (EST.csv)'}
+    rows = [(label, stats[key]) for key, label in names.items() if stats.get(key) is not None]
     print(f'{"stage":32s} {"n":>4s} {"mean":>7s} {"median":>7s} {"p75":>7s} {"p90":>7s}')
-    for key, label in names.items():
-        s = stats.get(key)
-        if s is not None:
-            print(f'{label:32s} {s.n:4d} {s.mean:7.2f} {s.median:7.2f} {s.p75:7.2f} {s.p90:7.2f}')
-    print(f'\nstreaming vs batch: max position difference {max_diff:.2e} m over all rows')
+    for label, st in rows:
+        print(f'{label:32s} {st.n:4d} {st.mean:7.2f} {st.median:7.2f} {st.p75:7.2f} '
+              f'{st.p90:7.2f}')
+    same = f'streaming vs batch: max position difference {max_diff:.2e} m over all rows'
+    print(f'\n{same}')
+    if args.markdown:
+        lines = ['| stage | n | mean (m) | median (m) | p75 (m) | p90 (m) |',
+                 '| --- | ---: | ---: | ---: | ---: | ---: |']
+        lines += [f'| {label} | {st.n} | {st.mean:.2f} | {st.median:.2f} | {st.p75:.2f} | '
+                  f'{st.p90:.2f} |' for label, st in rows]
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text('\n'.join(lines) + f'\n\n{same}.\n')
     print(f'estimates: {est_dir}/   trajectory PNGs: {png_dir}/')
     print(f'demo finished in {time.perf_counter() - started:.0f} s')
     return 0

@@ -24,3 +24,21 @@ class UsageError(CommandError):
     """The arguments are wrong (checked before anything is created or written)."""
 
     exit_status = 2
+
+
+def _looks_like_place(text: str) -> bool:
+    """A path (optionally with :LINE), a URL or a topic: what a library error names first."""
+    return bool(text) and ' ' not in text and ('/' in text or '.' in text)
+
+
+def failure(exc: BaseException, usage: bool = False) -> CommandError:
+    """A library error as the command's one line: 'PATH: reason' (the libraries' shape) becomes
+    what = reason, where = PATH; an OSError gives its strerror and file name."""
+    cls = UsageError if usage else CommandError
+    if isinstance(exc, OSError) and exc.strerror:
+        return cls(exc.strerror[0].lower() + exc.strerror[1:], exc.filename)
+    text = str(exc) or type(exc).__name__
+    head, sep, rest = text.partition(': ')
+    if sep and _looks_like_place(head):
+        return cls(rest, head)
+    return cls(text)

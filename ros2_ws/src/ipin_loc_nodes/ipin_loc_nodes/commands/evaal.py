@@ -14,9 +14,10 @@ server.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+from ipin_loc_nodes.commands.errors import CommandError, failure
+from ipin_loc_nodes.commands.options import positive
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
 from ipin_loc_nodes.evaal.client import EvaalError
@@ -35,9 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help='ask as fast as the graph keeps up (testing trials)')
     speed.add_argument('--rate', type=float, default=1.0, metavar='R',
                        help='pace: trial seconds per wall second, one call per horizon / R '
-                       'wall seconds (default 1: real time, like a phone)')
+                       'wall seconds (1: real time, like a phone)')
     parser.add_argument('--horizon', type=float, default=DEFAULT_HORIZON_S, metavar='S',
-                        help=f'seconds of data per call (default {DEFAULT_HORIZON_S:g})')
+                        help='seconds of data per call')
     parser.add_argument('--offline', action='store_true',
                         help='offline protocol: all lines at once, estimates POSTed')
     parser.add_argument('--out', type=Path, metavar='EST.csv',
@@ -52,17 +53,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.max:
         args.rate = None
-    elif args.rate <= 0:
-        print('ipin-loc evaal: --rate must be > 0', file=sys.stderr)
-        return 2
-    if not args.horizon > 0:
-        print('ipin-loc evaal: --horizon must be > 0', file=sys.stderr)
-        return 2
+    positive('--rate', args.rate)
+    positive('--horizon', args.horizon)
+    if not (Path(args.model) / 'manifest.json').is_file():
+        raise CommandError('model manifest not found', Path(args.model) / 'manifest.json')
     try:
         model = Model.load(args.model)
         result = run_evaal(args, model)
     except (EvaalError, EvaalTimeout, RunError, BundleError, ProtocolError, OSError) as exc:
-        print(f'ipin-loc evaal: {exc}', file=sys.stderr)
-        return 1
+        raise failure(exc) from None
     print(result.summary())
     return 0

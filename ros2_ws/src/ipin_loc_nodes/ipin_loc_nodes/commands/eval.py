@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from ipin_loc_nodes.commands.errors import CommandError, failure
 from ipin_loc_nodes.data.estimates import EstimatesError, read_est_csv
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.offline.evaluation import score_log, summary
@@ -27,36 +28,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='GetSensorData logfile with landmarks, or a folder of them')
     parser.add_argument('--est', required=True, metavar='EST',
                         help='EST.csv, or a folder of <log stem>.csv')
-    parser.add_argument('--pattern', default='*.txt',
-                        help='logfile glob inside a LOG folder (default: %(default)s)')
+    parser.add_argument('--pattern', default='*.txt', help='logfile glob inside a LOG folder')
     parser.add_argument('--json', metavar='OUT', help='also write the numbers as JSON')
     parser.add_argument('--markdown', metavar='OUT', help='also write the table as Markdown')
 
 
 def pair_inputs(log_arg: str, est_arg: str, pattern: str) -> tuple[list[tuple[Path, Path]],
                                                                  list[Path]]:
-    """(log, est) pairs and the logs without an estimate; raises ValueError on bad paths."""
+    """(log, est) pairs and the logs without an estimate; raises CommandError on bad paths."""
     log_path, est_path = Path(log_arg), Path(est_arg)
     if not log_path.exists():
-        raise ValueError(f'no such log or folder: {log_path}')
+        raise CommandError('no such log or folder', log_path)
     if not est_path.exists():
-        raise ValueError(f'no such estimate or folder: {est_path}')
+        raise CommandError('no such estimate or folder', est_path)
     if log_path.is_file():
         if est_path.is_dir():
             est_path = est_path / f'{log_path.stem}.csv'
             if not est_path.exists():
-                raise ValueError(f'no estimate {est_path} for {log_path}')
+                raise CommandError(f'no estimate for {log_path}', est_path)
         return [(log_path, est_path)], []
     if not est_path.is_dir():
-        raise ValueError(f'--log {log_path} is a folder, so --est must be one too')
+        raise CommandError(f'--log {log_path} is a folder, so --est must be one too', est_path)
     logs = {p.stem: p for p in sorted(log_path.glob(pattern)) if p.is_file()}
     ests = {p.stem: p for p in sorted(est_path.glob('*.csv'))}
     orphans = sorted(set(ests) - set(logs))
     if orphans:
-        raise ValueError(f'estimates without a log in {log_path} (pattern {pattern!r}): '
-                         + ', '.join(orphans))
+        raise CommandError(f'estimates without a log in {log_path} (pattern {pattern!r}): '
+                           + ', '.join(orphans), est_path)
     if not ests:
-        raise ValueError(f'no *.csv estimates in {est_path}')
+        raise CommandError('no *.csv estimates', est_path)
     pairs = [(logs[s], ests[s]) for s in sorted(ests)]
     return pairs, [logs[s] for s in sorted(set(logs) - set(ests))]
 
@@ -86,8 +86,7 @@ def run(args: argparse.Namespace) -> int:
         for log_path, est_path in pairs:
             scores.append(score_log(parse_logfile(log_path), read_est_csv(est_path)))
     except (ValueError, LogfileError, EstimatesError) as exc:
-        print(f'ipin-loc eval: {exc}', file=sys.stderr)
-        return 1
+        raise failure(exc) from None
     result = summary(scores)
     result['not_evaluated'] = [p.stem for p in unscored]
     print(format_table(result))

@@ -1,20 +1,22 @@
 """Start the ipin-loc node graph (five processes) and keep it running until Ctrl-C or SIGTERM.
 
-Feed it with `ipin-loc play FILE.mcap` (or a live phone) in the same ROS_DOMAIN_ID; read
-/projected_pose. Every output line is prefixed with the node's name. A node that dies ends the
-graph with a non-zero status.
+Feed it with `ipin-loc play FILE.mcap` (or your own sensor drivers) in the same ROS_DOMAIN_ID;
+read /projected_pose. Every output line is prefixed with the node's name. Once every node has
+started (model loaded, subscriptions made) it prints 'ipin-loc graph: ready'. A node that dies
+ends the graph with exit status 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import threading
 from pathlib import Path
 
 from ipin_loc_msgs_py import qos
+from ipin_loc_msgs_py.topics import NODES
 
+from ipin_loc_nodes.commands.errors import CommandError
 from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 
@@ -26,39 +28,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS parameter YAML for the nodes (sections by node name, or /**)')
     parser.add_argument('--namespace', metavar='NS', help='push every node into this namespace')
     parser.add_argument('--qos', choices=qos.MODES, default=qos.LIVE,
-                        help="'live' (default: BEST_EFFORT sensor subscriptions that real drivers "
-                        "match, VOLATILE /initialpose for RViz, KEEP_LAST outputs) or 'replay' "
-                        '(RELIABLE + KEEP_ALL, lossless: for `ipin-loc play` at full speed)')
+                        help="'live': BEST_EFFORT sensor subscriptions that real drivers "
+                        "match, VOLATILE /initialpose for RViz, KEEP_LAST outputs; 'replay': "
+                        'RELIABLE + KEEP_ALL, lossless, for `ipin-loc play` at any speed')
     parser.add_argument('--single-process', action='store_true',
                         help='all five nodes in one process on one executor (like a component '
                         'container): same topics, output and diagnostics, a third of the memory')
 
 
+def ready_count(graph: ProcessGraph) -> int:
+    """Nodes that have logged 'ready' (node_common.run_node; the container logs it per node)."""
+    return sum(line.endswith(': ready') for proc in graph.nodes.values() for line in proc.lines)
+
+
 def run(args: argparse.Namespace) -> int:
-    for path, what in ((Path(args.model) / 'manifest.json', 'model manifest'),
-                       (Path(args.params) if args.params else None, 'parameter file')):
+    for path, what in ((Path(args.model) / 'manifest.json', 'model manifest not found'),
+                       (Path(args.params) if args.params else None, 'parameter file not found')):
         if path is not None and not path.is_file():
-            print(f'ipin-loc graph: {what} not found: {path}', file=sys.stderr)
-            return 2
+            raise CommandError(what, path)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     use_profile()
     graph = ProcessGraph(args.model, args.params, args.namespace, qos_mode=args.qos,
                          single_process=args.single_process)
-    status = 0
+    died, ready = '', False
     try:
         graph.start()
-        print(f'ipin-loc graph: started {", ".join(graph.nodes)}; Ctrl-C to stop', flush=True)
+        print(f'ipin-loc graph: starting {", ".join(NODES)}; Ctrl-C to stop', flush=True)
         while not stop.wait(0.2):
             dead = graph.dead()
             if dead:
-                names = ', '.join(f'{n} (exit {rc})' for n, rc in dead.items())
-                print(f'ipin-loc graph: node died: {names}; stopping', file=sys.stderr)
-                status = 1
+                died = ', '.join(f'{n} (exit {rc})' for n, rc in dead.items())
                 break
+            if not ready and ready_count(graph) >= len(NODES):
+                ready = True
+                print(f'ipin-loc graph: ready (qos {args.qos}, ROS_DOMAIN_ID '
+                      f'{graph.env.get("ROS_DOMAIN_ID", "0")})', flush=True)
     except KeyboardInterrupt:
         pass
     finally:
         codes = graph.stop()
     print(f'ipin-loc graph: stopped ({", ".join(f"{n} {rc}" for n, rc in codes.items())})')
-    return status
+    if died:
+        raise CommandError('a node died, the graph stopped', died)
+    return 0

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from ipin_loc_nodes.commands.errors import failure
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 
 
@@ -65,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
     for i, path in enumerate(args.logs):
         try:
             log = parse_logfile(path)
-        except LogfileError as exc:
-            print(f'ipin-loc info: {exc}', file=sys.stderr)
+        except LogfileError as exc:  # one line per unreadable log; the others still print
+            print(f'ipin-loc info: {failure(exc)}', file=sys.stderr)
             status = 1
             continue
         if i:

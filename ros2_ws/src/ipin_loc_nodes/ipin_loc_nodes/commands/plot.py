@@ -5,11 +5,11 @@ per floor, metres on both axes, equal aspect."""
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
 from ipin_loc_nodes.data.estimates import EstimatesError, read_est_csv
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.data.landmarks import frame_for_logs, landmarks_of
@@ -27,29 +27,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--est', type=Path, metavar='EST.csv', help='estimated track to draw')
     parser.add_argument('--model', metavar='MODEL_DIR',
                         help='also run the batch pipeline and draw every stage')
-    parser.add_argument('--out', required=True, type=Path, metavar='OUT.png')
+    parser.add_argument('--out', required=True, type=Path, metavar='OUT.png',
+                        help='the PNG to write (its folder is created)')
 
 
 def run(args: argparse.Namespace) -> int:
     if args.est is None and args.model is None:
-        print('ipin-loc plot: give --est, --model or both', file=sys.stderr)
-        return 2
+        raise UsageError('give --est, --model or both')
     try:
         log = parse_logfile(args.log)
         est = read_est_csv(args.est) if args.est else None
     except (LogfileError, EstimatesError, OSError) as exc:
-        print(f'ipin-loc plot: {exc}', file=sys.stderr)
-        return 2
+        raise failure(exc) from None
     if len(log.posi) == 0:
-        print(f'ipin-loc plot: {args.log}: no landmarks to draw against', file=sys.stderr)
-        return 2
+        raise CommandError('no landmarks to draw against', args.log)
     tracks, wifi, errors = {}, None, None
     if args.model:
         try:
             loc = Localizer.from_model(Model.load(args.model))
         except BundleError as exc:
-            print(f'ipin-loc plot: {exc}', file=sys.stderr)
-            return 2
+            raise failure(exc) from None
         frame = loc.frame
         res = run_batch(loc, log.without_landmarks())
         tracks, wifi = stage_tracks(res)

@@ -21,6 +21,8 @@ import sys
 from pathlib import Path
 
 from ipin_loc_nodes.commands import plot
+from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
+from ipin_loc_nodes.commands.options import positive, speed_options
 from ipin_loc_nodes.data.estimates import write_est_csv
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.data.model import Model
@@ -29,38 +31,40 @@ from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
 from ipin_loc_nodes.offline.stages import write_stage_csvs
 from ipin_loc_nodes.runtime.runner import RunError, phones_of, run_streaming
 
-DEFAULT_LAG_S = 3.0
+# kalman_fusion's `lag` as the runner passes it; unused, since `run` always waits on the stream
+# marks (parameter wait_for_marks), so `--lag` is a no-op kept for old scripts.
+UNUSED_LAG_S = 3.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--model', required=True, metavar='MODEL_DIR', help='trained model')
     parser.add_argument('--log', required=True, type=Path, action='append',
                         metavar='LOG.txt|FILE.mcap|DIR',
-                        help='GetSensorData logfile, or an MCAP written by ipin-loc convert; '
-                        'repeat it (or give a folder of logs) for several phones at once')
+                        help='GetSensorData logfile, or an MCAP written by ipin-loc convert '
+                        '--model; repeat it (or give a folder of logs) for several phones at '
+                        'once')
     parser.add_argument('--out', required=True, type=Path, metavar='EST.csv|DIR',
                         help='estimated track (t,x,y,z,floor,lat,lon every 0.5 s); with '
                         'several logs a folder: DIR/<log name>.csv each')
-    speed = parser.add_mutually_exclusive_group()
-    speed.add_argument('--rate', type=float, default=None, metavar='R',
-                       help='replay speed, log seconds per wall second (default: --max)')
-    speed.add_argument('--max', action='store_true', help='replay as fast as the graph takes it')
+    speed_options(parser, None, 'replay as fast as the graph takes it (lossless)')
     parser.add_argument('--record', type=Path, metavar='OUT.mcap',
                         help="also record the graph's outputs, /diagnostics and /tf to this MCAP")
     parser.add_argument('--batch', action='store_true',
                         help='no ROS: run the same core objects in one process')
     parser.add_argument('--stages', action='store_true',
-                        help='also write one CSV per stage next to EST.csv, same columns: '
-                        'EST.kf.csv (Kalman fusion, before projection; both paths) and, with '
-                        '--batch, EST.pdr.csv (dead reckoning from the initial pose), '
-                        'EST.wifi.csv (WiFi fixes) and EST.projected.csv')
+                        help='also write a CSV per stage next to EST.csv, same columns: '
+                        'EST.kf.csv (Kalman fusion before projection) and, with --batch only, '
+                        'EST.pdr.csv (dead reckoning from the initial pose), EST.wifi.csv '
+                        '(WiFi fixes) and EST.projected.csv')
     parser.add_argument('--plot', action='store_true', help='also write EST.png (needs POSI)')
     parser.add_argument('--params', type=Path, metavar='FILE', help='ROS parameter YAML')
     parser.add_argument('--domain-id', type=int, metavar='N',
                         help='ROS_DOMAIN_ID of the graph (default: a random one that no other '
                         'ipin-loc graph on this machine holds)')
-    parser.add_argument('--lag', type=float, default=DEFAULT_LAG_S, metavar='S',
-                        help=f'kalman_fusion lag parameter (default {DEFAULT_LAG_S:g} s)')
+    parser.add_argument('--lag', type=float, default=None, metavar='S',
+                        help='no effect (kept for old scripts): run always waits for slow '
+                        "inputs on the stream marks; kalman_fusion's lag parameter applies to "
+                        'live graphs only')
     parser.add_argument('--duration', type=float, metavar='S',
                         help='stream only the first S seconds of each log (a benchmark)')
     parser.add_argument('--timeout', type=float, metavar='S',
@@ -72,68 +76,70 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='no [run] / [play] progress lines on stderr')
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.rate is not None and args.rate <= 0:
-        print('ipin-loc run: --rate must be > 0', file=sys.stderr)
-        return 2
+def check_arguments(args: argparse.Namespace) -> list[Path]:
+    """The logs to run; UsageError / CommandError before anything is started or written."""
+    positive('--rate', args.rate)
+    positive('--duration', args.duration)
+    positive('--timeout', args.timeout)
+    if args.lag is not None:
+        print('ipin-loc run: warning: --lag has no effect (run waits on the stream marks)',
+              file=sys.stderr)
+    args.lag = UNUSED_LAG_S
     logs = []
     for path in args.log:
-        found = sorted(path.glob('*.txt')) or sorted(path.glob('*.mcap')) if path.is_dir() \
+        if not path.exists():
+            raise CommandError('no such log, MCAP or folder', path)
+        found = (sorted(path.glob('*.txt')) or sorted(path.glob('*.mcap'))) if path.is_dir() \
             else [path]
+        if not found:
+            raise CommandError('no .txt or .mcap log in folder', path)
         logs += found
-        if not found or not all(p.is_file() for p in found):
-            print(f'ipin-loc run: log not found: {path}', file=sys.stderr)
-            return 2
     if len(logs) > 1 and args.record:
-        print('ipin-loc run: --record takes one log', file=sys.stderr)
-        return 2
+        raise UsageError('--record takes one log')
+    if args.plot and any(p.suffix == '.mcap' for p in logs):
+        raise UsageError('--plot needs the .txt log (its landmarks)')
+    if args.batch and any(p.suffix == '.mcap' for p in logs):
+        raise UsageError('--batch needs the GetSensorData .txt log')
+    if args.params is not None and not args.params.is_file():
+        raise CommandError('parameter file not found', args.params)
+    return logs
+
+
+def run(args: argparse.Namespace) -> int:
+    logs = check_arguments(args)
     try:
         model = Model.load(args.model)
     except BundleError as exc:
-        print(f'ipin-loc run: {exc}', file=sys.stderr)
-        return 2
-    if args.plot and any(p.suffix == '.mcap' for p in logs):
-        print('ipin-loc run: --plot needs the .txt log (its landmarks)', file=sys.stderr)
-        return 2
+        raise failure(exc) from None
     outs = [phone.out for phone in phones_of(logs, args.out)]
     try:
         if args.batch:
-            status = 0
             for log, out in zip(logs, outs):
-                status = status or _run_batch(argparse.Namespace(**{**vars(args), 'log': log,
-                                                                    'out': out}), model)
+                _run_batch(argparse.Namespace(**{**vars(args), 'log': log, 'out': out}), model)
         else:
             try:
                 results = run_streaming(argparse.Namespace(**{**vars(args), 'log': logs}),
                                         model)
             except RunError as exc:
-                print(f'ipin-loc run: {exc}', file=sys.stderr)
-                return 1
+                raise failure(exc) from None
             for result in results:
                 print(result.summary())
-            status = 0
     except KeyboardInterrupt:
         print('ipin-loc run: interrupted', file=sys.stderr)
         return 130
     for log, out in zip(logs, outs):
-        if status == 0 and args.plot:
-            status = plot.run(argparse.Namespace(log=log, est=out, model=None,
-                                                 out=out.with_suffix('.png')))
-    return status
+        if args.plot:
+            plot.run(argparse.Namespace(log=log, est=out, model=None, out=out.with_suffix('.png')))
+    return 0
 
 
-def _run_batch(args: argparse.Namespace, model: Model) -> int:
-    if args.log.suffix == '.mcap':
-        print('ipin-loc run: --batch needs the GetSensorData .txt log', file=sys.stderr)
-        return 2
+def _run_batch(args: argparse.Namespace, model: Model) -> None:
     try:
         result = run_batch(Localizer.from_model(model), parse_logfile(args.log))
     except (LogfileError, ValueError) as exc:
-        print(f'ipin-loc run: {exc}', file=sys.stderr)
-        return 1
+        raise failure(exc) from None
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_est_csv(args.out, result.estimates)
     if args.stages:
         write_stage_csvs(args.out, result, model.frame)
     print(f'ipin-loc run --batch: {len(result.estimates)} rows -> {args.out}')
-    return 0
