@@ -13,6 +13,8 @@ transform also goes on /tf where tf2_msgs is importable.
 
 from __future__ import annotations
 
+import math
+
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -60,7 +62,7 @@ class DeepPdr(Node):
         except ValueError as exc:
             raise StartupError(f'parameter pdr: {exc}') from None
         heading = declare_config(self, HeadingConfig, self.pdr.tracker.config,
-                                 prefix='heading_')
+                                 bounds={'gyro_blend_tau_s': (0.0, math.inf)}, prefix='heading_')
         self.pdr.tracker = self.pdr.tracker.with_config(heading)
         self.integrator = model.integrator()
         self.window_shape = (N_CHANNELS, model.window.n_samples)

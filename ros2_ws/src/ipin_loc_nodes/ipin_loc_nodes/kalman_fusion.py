@@ -12,7 +12,8 @@ subscription is created first, so that a scan is seen before the poses stamped a
 is released every output is out, and /diagnostics says so at once ('end of log' and the published
 count). Like the batch path, the filter is not flushed: the last row is the last grid time the
 PDR reached.
-Replay (parameter `replay`, set by `ipin-loc run`): the wall clock never decides. The fusion
+With `wait_for_marks` (set by `ipin-loc run` and `ipin-loc evaal`; `replay` is its old name)
+the wall clock never decides. The fusion
 waits for a slow input however long it takes, on in-band evidence only: the player's marks on
 /stream_marks say how many scans were sent and when the next one is stamped, and each
 stream's end (the player's for /wifi and /pressure, deep_pdr's for /pdr/pose). Once every
@@ -61,7 +62,8 @@ NON_NEGATIVE = (0.0, math.inf)
 FUSION_BOUNDS = {name: NON_NEGATIVE for name in (
     'initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s', 'wifi_cov_scale',
     'wifi_min_sigma_m', 'path_sigma_m', 'heading_bias_sigma_deg', 'heading_bias_walk_deg',
-    'pressure_delay_s', 'max_start_distance_m', 'output_period_s', 'max_consecutive_gated')}
+    'pressure_delay_s', 'max_start_distance_m', 'output_period_s', 'max_consecutive_gated',
+    'heading_map_weight', 'path_hold_m', 'path_release_m', 'wifi_coverage_scale')}
 FUSION_BOUNDS['gate_probability'] = (0.0, 1.0)
 
 
@@ -71,12 +73,16 @@ class KalmanFusion(Node):
         model = load_model(self)
         profiles = declare_qos(self)
         self.config = declare_config(self, FusionConfig, model.fusion, bounds=FUSION_BOUNDS)
-        lag_s = declare(self, 'lag', 2.0, 'Live only: wall seconds to wait for a slower input '
-                        '(PDR, pressure, a pending WiFi fix) before going on without it.',
-                        bounds=NON_NEGATIVE)
-        replay = declare(self, 'replay', False, 'Replay of a recorded log: wait for every input '
-                         'however slow, on the marks of /stream_marks (in-band), never on the '
-                         'wall clock (lag unused), and end once every input has ended.')
+        lag_s = declare(self, 'lag', 2.0, 'Without wait_for_marks (live): wall seconds to wait '
+                        'for a slower input (PDR, pressure, a pending WiFi fix) before going on '
+                        'without it.', bounds=NON_NEGATIVE)
+        wait_for_marks = declare(
+            self, 'wait_for_marks', False, 'Wait for every input however slow, on the marks '
+            'of /stream_marks (in-band), never on the wall clock (lag unused), and end once '
+            'every input has ended: for a recorded log or an EvaalAPI trial (ipin-loc run and '
+            'ipin-loc evaal set it). false: live, lag decides.')
+        wait_for_marks |= declare(self, 'replay', False, 'Old name of wait_for_marks (either '
+                                  'true turns it on).')
         stale_after = declare_stale_after(self)
         max_buffered = declare(self, 'max_buffered_events', 200_000,
                                'Most events the reorder buffer holds (about 4 h of a phone '
@@ -100,7 +106,7 @@ class KalmanFusion(Node):
         try:
             self.buffer = ReorderBuffer((*EVENT_ORDER, END),
                                         gating=(ODOM, PRESSURE), wifi_kind=WIFI, lag_s=lag_s,
-                                        max_events=max_buffered, replay=replay)
+                                        max_events=max_buffered, replay=wait_for_marks)
         except ValueError as exc:
             raise StartupError(f'parameter max_buffered_events: {exc}') from None
 
@@ -164,7 +170,12 @@ class KalmanFusion(Node):
             self.diag.error = str(exc)
             self.diag.publish()
             return
-        self.get_logger().info(f'initial pose t={t0:.3f} ({x0:.2f}, {y0:.2f}) floor {floor0}')
+        lat, lon = self.frame.to_wgs84(x0, y0)
+        self.get_logger().info(
+            f'initial pose t={t0:.3f} s: x={x0:.2f} y={y0:.2f} m floor {floor0} in frame '
+            f"'{msg.header.frame_id or self.frame_id}' of the model (datum "
+            f'{self.frame.lat0:.7f}, {self.frame.lon0:.7f}; the pose is at {float(lat):.7f}, '
+            f'{float(lon):.7f})')
         self.diag.error = ''
         self.t0 = t0
         self.filter = pose_filter

@@ -9,6 +9,8 @@ probability (ipin_loc_msgs_py.pose_layout). Malformed scans are dropped and coun
 
 from __future__ import annotations
 
+import math
+
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from std_msgs.msg import Header, String
@@ -38,7 +40,9 @@ class WifiLocator(Node):
         stale_after = declare_stale_after(self, 30.0, '/wifi')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /wifi/pose.')
         self.frame = model.frame
-        self.locator = model.vae_locator(declare_config(self, NoveltyConfig))
+        self.locator = model.vae_locator(declare_config(
+            self, NoveltyConfig, bounds={'novelty_power': (0.0, math.inf),
+                                         'novelty_reject_ratio': (0.0, math.inf)}))
         self.invalid = 0
 
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)

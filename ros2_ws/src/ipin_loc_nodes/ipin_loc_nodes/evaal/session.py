@@ -223,7 +223,7 @@ class EvaalSession:
         # and the fusion in replay mode: it waits for its inputs on the source's stream marks
         # (in-band), never on the wall clock (lag unused).
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'lag': lag, 'replay': True}},
+                             overrides={'kalman_fusion': {'lag': lag, 'wait_for_marks': True}},
                              qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()

@@ -3,7 +3,7 @@
 The runner process holds one ROS node (`RunListener`): it plays the MCAP (bag.player, lossless),
 listens to /initialpose (for t0), /projected_pose (the rows), /diagnostics (readiness,
 errors) and /stream_marks, records pose topics on request, and publishes /end_of_log after the
-player is done. The graph runs in replay mode (kalman_fusion's `replay`): the end of the log
+player is done. kalman_fusion waits on the marks (`wait_for_marks`): the end of the log
 travels down the graph in-band, behind the last message (bag.player's final mark, then each
 node's), and projection's final mark says how many rows it sent, so the runner stops as soon
 as that many are in, whatever the order in which marks, rows and /diagnostics arrive; a dead
@@ -438,7 +438,7 @@ def _run_streaming(args, model: Model, domain_id: int) -> list[StreamResult]:
                 phone.t_end = min(phone.t_end, quantize_seconds(first + args.duration))
         wall0 = time.monotonic()
         node_output: TextIO = open(os.devnull, 'w') if args.quiet else sys.stderr
-        overrides = {'kalman_fusion': {'lag': float(args.lag), 'replay': True}}
+        overrides = {'kalman_fusion': {'lag': float(args.lag), 'wait_for_marks': True}}
         namespaces = [p.namespace for p in phones]
         if single:
             graphs = [ProcessGraph(args.model, args.params, out=node_output, single_process=True,
