@@ -21,6 +21,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from results_file import provenance, write_section
 
 from ipin_loc_nodes.data.estimates import read_est_csv, write_est_csv
 from ipin_loc_nodes.data.getsensordata import parse_logfile
@@ -141,12 +142,21 @@ def main() -> int:
         print(f'no *_repetition03 logs in {args.data}', file=sys.stderr)
         return 1
     if args.accuracy:
+        started = time.perf_counter()
         table = accuracy(args.model, logs, args.out)
-        print('| mode | n | mean (m) | median (m) | p75 (m) | p90 (m) |')
-        print('| --- | ---: | ---: | ---: | ---: | ---: |')
-        for mode, s in table.items():
-            print(f"| {mode} | {s['n']} | {s['mean']:.2f} | {s['median']:.2f} | "
-                  f"{s['p75']:.2f} | {s['p90']:.2f} |")
+        lines = ['| mode | n | mean (m) | median (m) | p75 (m) | p90 (m) |',
+                 '| --- | ---: | ---: | ---: | ---: | ---: |']
+        lines += [f"| {mode} | {s['n']} | {s['mean']:.2f} | {s['median']:.2f} | "
+                  f"{s['p75']:.2f} | {s['p90']:.2f} |" for mode, s in table.items()]
+        print('\n'.join(lines))
+        config = (f'each of the {len(logs)} *_repetition03 logs served by the local test server '
+                  '(online at --max, offline) against `run --batch` on the whole log and on '
+                  'the served lines only; model MODEL trained with `ipin-loc train --exclude '
+                  'repetition03`; pooled IPIN metric')
+        write_section('evaal_accuracy', provenance(
+            'benchmarks/bench_evaal.py --model MODEL --accuracy', config,
+            (time.perf_counter() - started) / 60) + '\n\n' + '\n'.join(lines) + '\n',
+            'benchmarks/bench_evaal.py --accuracy')
         return 0
     for row in evaal_rows(args.model, logs, args.out):
         print(' | '.join(row))

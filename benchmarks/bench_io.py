@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -20,19 +19,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023'
-
-
-def machine() -> str:
-    model = platform.processor() or 'unknown CPU'
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                model = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f'{model}, {os.cpu_count()} logical CPUs visible, Python {platform.python_version()}, '
-            f'{platform.system()} {platform.release()}')
+sys.path.insert(0, str(REPO / 'benchmarks'))
+from results_file import machine  # noqa: E402  (one definition, RESULTS.md's)
 
 
 def find_logs(data: Path | None, tmp: Path) -> tuple[list[Path], str]:

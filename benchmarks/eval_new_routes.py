@@ -28,7 +28,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import re
 import sys
 import time
@@ -38,9 +37,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = Path(os.environ.get('IPIN_DATA', REPO.parent / 'shared' / 'data' / 'ipin2023'))
-RESULTS = REPO / 'benchmarks' / 'RESULTS.md'
-BEGIN = '<!-- eval_new_routes: begin (written by benchmarks/eval_new_routes.py) -->'
-END = '<!-- eval_new_routes: end -->'
+sys.path.insert(0, str(REPO / 'benchmarks'))
+from results_file import RESULTS, machine, now_utc, write_section  # noqa: E402
+
 TRIALS = ('01', '02', '03', '04', '05', '21', '22', '23', '24', '25', '26', '27')
 STAGE_COLUMNS = (('pdr', 'PDR'), ('wifi', 'WiFi'), ('kf', 'KF'), ('projected', 'final'))
 VAL_PATTERN = 'repetition03'
@@ -147,17 +146,6 @@ def format_table(per_trial: dict[str, dict]) -> str:
     return '\n'.join(lines)
 
 
-def write_results(section: str) -> None:
-    text = RESULTS.read_text() if RESULTS.is_file() else '# ipin-loc benchmarks\n'
-    block = f'{BEGIN}\n{section}\n{END}'
-    if BEGIN in text and END in text:
-        head, rest = text.split(BEGIN, 1)
-        text = head + block + rest.split(END, 1)[1]
-    else:
-        text = text.rstrip('\n') + '\n\n' + block + '\n'
-    RESULTS.write_text(text)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--data', type=Path, default=DEFAULT_DATA, help='ipin2023 data folder')
@@ -217,9 +205,7 @@ def main(argv: list[str] | None = None) -> int:
               f'{p75(r["classic"]["projected"]):.2f} m', flush=True)
     minutes = (time.perf_counter() - started) / 60
     table = format_table(per_trial)
-    machine = (f'{platform.machine()}, {os.cpu_count()} logical CPUs, Python '
-               f'{platform.python_version()}')
-    section = (f'## New routes (trained without the trial)\n\n'
+    section = (f'**New routes (trained without the trial).** '
                f"p75 (m) of the IPIN metric per stage: train on the validation split's training "
                f'logs minus every log of the trial, localise its repetition 03 from its first '
                f'landmark. Deep: the default system; classic: Weinberg + kNN + KF + projection. '
@@ -229,14 +215,14 @@ def main(argv: list[str] | None = None) -> int:
                f'{"" if set(per_trial) == set(TRIALS) else " --trials " + " ".join(per_trial)}` '
                f'({minutes:.1f} min, {trained} of the {len(per_trial)} trainings included, the '
                f'others from its cache) on '
-               f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n{table}\n')
+               f'{machine()}, {now_utc()}.\n\n{table}\n')
     print(section)
     if args.json:
         args.json.write_text(json.dumps(
             {t: {k: ({s: v.tolist() for s, v in r[k].items()} if isinstance(r[k], dict)
                      else r[k]) for k in r} for t, r in per_trial.items()}, indent=1) + '\n')
     if not args.no_results:
-        write_results(section)
+        write_section('eval_new_routes', section, 'benchmarks/eval_new_routes.py')
         print(f'wrote {RESULTS.relative_to(REPO)}')
     return 0
 

@@ -40,7 +40,7 @@ from ipin_loc_nodes.runtime.domain_lease import lease_domain
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
 sys.path.insert(0, str(REPO / 'benchmarks'))
-from bench_io import machine  # noqa: E402
+from results_file import machine, write_section  # noqa: E402
 
 
 def say(msg: str) -> None:
@@ -459,11 +459,11 @@ def main() -> int:
 
     table = ['| metric | value | target | how measured |', '| --- | --- | --- | --- |']
     table += [f'| {a} | {b} | {c} | {d} |' for a, b, c, d in rows]
-    head = (f'# ipin-loc benchmarks\n\nMachine: {machine()}. Date: '
+    head = (f'Machine: {machine()}. Date: '
             f'{time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}. Data: {source}. '
             f'Command: `make bench` (`python benchmarks/run_benchmarks.py`).\n\n')
     text = head + '\n'.join(table) + '\n'
-    args.out.write_text(text)
+    write_section('bench', text, 'make bench', args.out)  # the other sections stay
     (args.out.with_suffix('.json')).write_text(json.dumps(
         {'rows': rows, 'machine': machine(), 'source': source}, indent=2) + '\n')
     print()
