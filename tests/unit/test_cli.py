@@ -55,6 +55,8 @@ def _error_line(err: str, command: str) -> str:
     ['plot', '--log', 'LOG.txt', '--out', 'x.png'],  # neither --est nor --model
     ['simulate', '--out', 'sim', '--walk-duration', '10'],
     ['demo', '--epochs', '0'],
+    ['graph', '--model', 'M', '--domain-id', '500'],
+    ['run', '--model', 'M', '--log', 'L', '--out', 'E', '--domain-id', '-1'],
     ['run', '--model', 'M'],  # argparse: required arguments missing
     ['info'],
 ])

@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 
 from ipin_loc_nodes.commands.errors import CommandError, failure
-from ipin_loc_nodes.commands.options import positive
+from ipin_loc_nodes.commands.options import domain_id, positive
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
 from ipin_loc_nodes.evaal.client import EvaalError
@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         args.rate = None
     positive('--rate', args.rate)
     positive('--horizon', args.horizon)
+    domain_id(args.domain_id)
     if not (Path(args.model) / 'manifest.json').is_file():
         raise CommandError('model manifest not found', Path(args.model) / 'manifest.json')
     try:

@@ -9,6 +9,7 @@ ends the graph with exit status 1.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import threading
 from pathlib import Path
@@ -17,6 +18,7 @@ from ipin_loc_msgs_py import qos
 from ipin_loc_msgs_py.topics import NODES
 
 from ipin_loc_nodes.commands.errors import CommandError
+from ipin_loc_nodes.commands.options import domain_id as check_domain_id
 from ipin_loc_nodes.runtime.dds_profile import use_profile
 from ipin_loc_nodes.runtime.process_graph import ProcessGraph
 
@@ -31,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="'live': BEST_EFFORT sensor subscriptions that real drivers "
                         "match, VOLATILE /initialpose for RViz, KEEP_LAST outputs; 'replay': "
                         'RELIABLE + KEEP_ALL, lossless, for `ipin-loc play` at any speed')
+    parser.add_argument('--domain-id', type=int, metavar='N',
+                        help="ROS_DOMAIN_ID of the nodes (default: the environment's)")
     parser.add_argument('--single-process', action='store_true',
                         help='all five nodes in one process on one executor (like a component '
                         'container): same topics, output and diagnostics, a third of the memory')
@@ -42,19 +46,23 @@ def ready_count(graph: ProcessGraph) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_domain_id(args.domain_id)
     for path, what in ((Path(args.model) / 'manifest.json', 'model manifest not found'),
                        (Path(args.params) if args.params else None, 'parameter file not found')):
         if path is not None and not path.is_file():
             raise CommandError(what, path)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    use_profile()
-    graph = ProcessGraph(args.model, args.params, args.namespace, qos_mode=args.qos,
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
+    use_profile(env)
+    graph = ProcessGraph(args.model, args.params, args.namespace, env=env, qos_mode=args.qos,
                          single_process=args.single_process)
     died, ready = '', False
     try:
         graph.start()
-        print(f'ipin-loc graph: starting {", ".join(NODES)}; Ctrl-C to stop', flush=True)
+        print(f'ipin-loc graph: started {", ".join(graph.nodes)}; Ctrl-C to stop', flush=True)
         while not stop.wait(0.2):
             dead = graph.dead()
             if dead:

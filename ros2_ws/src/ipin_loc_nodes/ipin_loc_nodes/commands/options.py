@@ -45,3 +45,12 @@ def speed_options(parser: argparse.ArgumentParser, default_rate: float | None,
                        help='replay speed, log seconds per wall second'
                        + ('' if default_rate else ' (default: --max)'))
     speed.add_argument('--max', action='store_true', help=max_help)
+
+
+LAST_DOMAIN_ID = 101  # the last ROS_DOMAIN_ID whose DDS ports Linux allows
+
+
+def domain_id(value: int | None) -> None:
+    """--domain-id of `run`, `evaal` and `graph`: refuse one DDS cannot use (usage error)."""
+    if value is not None and not 0 <= value <= LAST_DOMAIN_ID:
+        raise UsageError(f'--domain-id must be in 0..{LAST_DOMAIN_ID}, got {value}')

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ipin_loc_nodes.commands import plot
 from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
-from ipin_loc_nodes.commands.options import positive, speed_options
+from ipin_loc_nodes.commands.options import domain_id, positive, speed_options
 from ipin_loc_nodes.data.estimates import write_est_csv
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.data.model import Model
@@ -81,6 +81,7 @@ def check_arguments(args: argparse.Namespace) -> list[Path]:
     positive('--rate', args.rate)
     positive('--duration', args.duration)
     positive('--timeout', args.timeout)
+    domain_id(args.domain_id)
     if args.lag is not None:
         print('ipin-loc run: warning: --lag has no effect (run waits on the stream marks)',
               file=sys.stderr)
