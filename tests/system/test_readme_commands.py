@@ -111,6 +111,10 @@ def run_until_ready(command: str, workspace: Path, env: dict) -> str:
 
 def test_the_readme_has_commands_and_marks_the_long_ones():
     assert len(BLOCKS) >= 8
+    # the standalone nodes, with model_dir before and after the parameter file
+    standalone = [ln for b in BLOCKS for ln in b.splitlines() if UNTIL_CTRL_C.search(ln)]
+    assert any(ln.index('--params-file') < ln.index('model_dir:=') for ln in standalone)
+    assert any(ln.index('--params-file') > ln.index('model_dir:=') for ln in standalone)
     commands = [ln for b in BLOCKS for ln in b.splitlines() if ln and not ln.startswith('#')]
     skipped = [ln for ln in commands if SKIP.search(ln)]
     assert 'make demo' in ' '.join(skipped) and 'make test' in ' '.join(skipped)
@@ -133,14 +137,6 @@ def test_readme_block_runs(index, workspace, ros_env):
     proc = run_block(index, workspace, ros_env)
     assert proc.returncode == 0, f'{BLOCKS[index]}\n--- stdout\n{proc.stdout[-4000:]}\n' \
                                  f'--- stderr\n{proc.stderr[-4000:]}'
-
-
-def test_the_standalone_command_keeps_model_dir_in_either_order(workspace, ros_env):
-    """`-p model_dir:=` before or after `--params-file`: the file never overrides it."""
-    config = 'ros2_ws/src/ipin_loc_nodes/config/projection.yaml'
-    for args in (f'--params-file {config} -p model_dir:=model',
-                 f'-p model_dir:=model --params-file {config}'):
-        run_until_ready(f'.venv/bin/projection --ros-args {args}', workspace, ros_env)
 
 
 def _layout_topics(layout: dict) -> dict[str, set[str]]:
