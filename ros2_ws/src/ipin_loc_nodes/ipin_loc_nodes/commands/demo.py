@@ -101,8 +101,8 @@ def run(args: argparse.Namespace) -> int:
     _step(2, total, 'training deep PDR, WiFi VAE, baselines and projection paths')
     model = out / 'model'
     # The default PDR of the bundle: on real logs the one chosen on the validation split
-    # (Weinberg, README "Accuracy"); on the simulator's walks the network is the better one
-    # (demo graph p75 3.00 m with it, 4.84 m with Weinberg; README "The demo").
+    # (TrainConfig.default_pdr); on the simulator's walks the network is the better one
+    # (CHANGELOG.md, 2026-12-17, Demo).
     default_pdr = TrainConfig.default_pdr if args.data else 'deep'
     try:
         logs = load_logs(train_paths)
