@@ -140,3 +140,21 @@ def test_library_errors_become_what_then_where():
     assert str(err) == 'no such file or directory: /x/y.mcap' and isinstance(err, UsageError)
     assert str(failure(ValueError('initial pose (1, 2) m is 5 km away'))) == \
         'initial pose (1, 2) m is 5 km away'
+
+
+def test_run_refuses_an_mcap_converted_in_another_frame(sim_dir, tiny_bundle, tmp_path,
+                                                        capsys):
+    from ipin_loc_nodes.commands.run import check_mcap_frame
+    from ipin_loc_nodes.data.model import Model
+
+    log = sim_dir / 'sim_test_01.txt'
+    own, model_frame = tmp_path / 'own.mcap', tmp_path / 'model.mcap'
+    assert main(['convert', str(log), str(own), '--log-frame']) == 0
+    assert main(['convert', str(log), str(model_frame), '--model', str(tiny_bundle)]) == 0
+    check_mcap_frame(model_frame, Model.load(tiny_bundle).frame)  # the model's: accepted
+    capsys.readouterr()
+    assert main(['run', '--model', str(tiny_bundle), '--log', str(own), '--out',
+                 str(tmp_path / 'EST.csv')]) == 1
+    line = _error_line(capsys.readouterr().err, 'run')
+    assert "another frame than the model's" in line and line.endswith(str(own))
+    assert not (tmp_path / 'EST.csv').exists()

@@ -17,9 +17,14 @@ each written to OUT/<log name>.csv (OUT a folder).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
+from ipin_loc_msgs_py.frame import LocalFrame
+
+from ipin_loc_nodes.bag.format import McapFormatError
+from ipin_loc_nodes.bag.reader import read_summary
 from ipin_loc_nodes.commands import plot
 from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
 from ipin_loc_nodes.commands.options import domain_id, positive, speed_options
@@ -112,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
         model = Model.load(args.model)
     except BundleError as exc:
         raise failure(exc) from None
+    for log in logs:
+        if log.suffix == '.mcap':
+            check_mcap_frame(log, model.frame)
     outs = [phone.out for phone in phones_of(logs, args.out)]
     try:
         if args.batch:
@@ -132,6 +140,19 @@ def run(args: argparse.Namespace) -> int:
         if args.plot:
             plot.run(argparse.Namespace(log=log, est=out, model=None, out=out.with_suffix('.png')))
     return 0
+
+
+def check_mcap_frame(path: Path, frame: LocalFrame) -> None:
+    """An MCAP of `ipin-loc convert` names the datum of its poses: it must be the model's, or
+    the graph would start off by the shift between the two frames (a log converted with
+    --log-frame). A recording without that record is taken as it is."""
+    try:
+        datum = read_summary(path).metadata.get('ipin_loc', {}).get('datum')
+    except (McapFormatError, OSError) as exc:
+        raise failure(exc) from None
+    if datum and LocalFrame.from_dict(json.loads(datum)) != frame:
+        raise CommandError("its poses are in another frame than the model's (convert it with "
+                           '--model MODEL_DIR)', path)
 
 
 def _run_batch(args: argparse.Namespace, model: Model) -> None:
