@@ -28,7 +28,7 @@
     # Which PDR turns the windows into steps: 'deep' (the network) or 'weinberg' (step
     # detection + Weinberg length); default the model's, the better one on the validation
     # split. kalman_fusion must be told the same (its heading map).
-    # pdr: weinberg
+    # pdr: deep
     # QoS mode: 'live' (BEST_EFFORT sensor subscriptions, VOLATILE /initialpose, KEEP_LAST
     # 200 outputs) or 'replay' (RELIABLE + KEEP_ALL, lossless; what ipin-loc run uses).
     qos: live

@@ -64,7 +64,7 @@
     # path_sigma_m: 3.0
     # Which PDR feeds /pdr/pose ('deep' or 'weinberg', as deep_pdr's `pdr`): picks the
     # heading map; default the model's.
-    # pdr: weinberg
+    # pdr: deep
     # The barometer is applied this late (s): a sample stamped t counts from t + delay on.
     # Longer than the longest gap between barometer samples, it lets the streaming fusion
     # emit a pose as soon as its PDR step arrives instead of waiting for the next barometer
