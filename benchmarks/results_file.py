@@ -44,7 +44,8 @@ def provenance(command: str, configuration: str, minutes: float | None = None) -
     """The line every section starts with: command, configuration, date, machine."""
     took = f' in {minutes:.1f} min' if minutes is not None else ''
     return (f'Command: `{command}`{took}. Configuration: {configuration}. Date: {now_utc()}. '
-            f'Machine: {machine()}.')
+            f'Machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the end (times '
+            'measured beside other jobs are pessimistic).')
 
 
 def sections(text: str) -> dict[str, str]:
