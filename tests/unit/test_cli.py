@@ -111,15 +111,17 @@ def test_simulate_and_demo_share_the_option_names_and_keep_the_old_ones():
 
 
 def test_run_lag_is_a_warned_no_op(tmp_path, capsys):
-    from ipin_loc_nodes.commands.run import UNUSED_LAG_S, check_arguments
+    from ipin_loc_nodes.commands.run import check_arguments
 
     log = tmp_path / 'a.txt'
     log.write_text('x')
     args = _subparsers(build_parser(['run']))['run'].parse_args(
         ['--model', 'M', '--log', str(log), '--out', 'E.csv', '--lag', '9'])
     assert check_arguments(args) == [log]
-    assert args.lag == UNUSED_LAG_S
     assert 'ipin-loc run: warning: --lag has no effect' in capsys.readouterr().err
+    args.lag = None
+    check_arguments(args)
+    assert 'warning' not in capsys.readouterr().err
 
 
 def test_play_counts_subscribers_per_topic():

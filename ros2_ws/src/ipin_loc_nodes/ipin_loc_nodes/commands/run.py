@@ -25,20 +25,14 @@ from ipin_loc_msgs_py.frame import LocalFrame
 
 from ipin_loc_nodes.bag.format import McapFormatError
 from ipin_loc_nodes.bag.reader import read_summary
-from ipin_loc_nodes.commands import plot
 from ipin_loc_nodes.commands.errors import CommandError, UsageError, failure
 from ipin_loc_nodes.commands.options import domain_id, positive, speed_options
 from ipin_loc_nodes.data.estimates import write_est_csv
+from ipin_loc_nodes.data.files import OutputError, check_outputs
 from ipin_loc_nodes.data.getsensordata import LogfileError, parse_logfile
 from ipin_loc_nodes.data.model import Model
 from ipin_loc_nodes.data.model_bundle import BundleError
-from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
-from ipin_loc_nodes.offline.stages import write_stage_csvs
 from ipin_loc_nodes.runtime.runner import RunError, phones_of, run_streaming
-
-# kalman_fusion's `lag` as the runner passes it; unused, since `run` always waits on the stream
-# marks (parameter wait_for_marks), so `--lag` is a no-op kept for old scripts.
-UNUSED_LAG_S = 3.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -87,10 +81,9 @@ def check_arguments(args: argparse.Namespace) -> list[Path]:
     positive('--duration', args.duration)
     positive('--timeout', args.timeout)
     domain_id(args.domain_id)
-    if args.lag is not None:
+    if args.lag is not None:  # kept for old scripts: kalman_fusion waits on the stream marks
         print('ipin-loc run: warning: --lag has no effect (run waits on the stream marks)',
               file=sys.stderr)
-    args.lag = UNUSED_LAG_S
     logs = []
     for path in args.log:
         if not path.exists():
@@ -99,6 +92,8 @@ def check_arguments(args: argparse.Namespace) -> list[Path]:
             else [path]
         if not found:
             raise CommandError('no .txt or .mcap log in folder', path)
+        if not all(p.is_file() for p in found):
+            raise CommandError('not a log file', next(p for p in found if not p.is_file()))
         logs += found
     if len(logs) > 1 and args.record:
         raise UsageError('--record takes one log')
@@ -121,6 +116,10 @@ def run(args: argparse.Namespace) -> int:
         if log.suffix == '.mcap':
             check_mcap_frame(log, model.frame)
     outs = [phone.out for phone in phones_of(logs, args.out)]
+    try:  # before anything is written: no output over a log, no two logs into one CSV
+        check_outputs(logs, outs + [args.record] * bool(args.record), logs + ['--record'])
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
     try:
         if args.batch:
             for log, out in zip(logs, outs):
@@ -136,8 +135,12 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print('ipin-loc run: interrupted', file=sys.stderr)
         return 130
+    except BundleError as exc:  # a component read on first use (a damaged file)
+        raise failure(exc) from None
     for log, out in zip(logs, outs):
         if args.plot:
+            from ipin_loc_nodes.commands import plot  # on purpose: matplotlib, only for --plot
+
             plot.run(argparse.Namespace(log=log, est=out, model=None, out=out.with_suffix('.png')))
     return 0
 
@@ -156,8 +159,14 @@ def check_mcap_frame(path: Path, frame: LocalFrame) -> None:
 
 
 def _run_batch(args: argparse.Namespace, model: Model) -> None:
+    # on purpose: the batch path (filterpy, scipy) is not what a streaming run needs
+    from ipin_loc_nodes.offline.pipeline import Localizer, run_batch
+    from ipin_loc_nodes.offline.stages import write_stage_csvs
+
     try:
-        result = run_batch(Localizer.from_model(model), parse_logfile(args.log))
+        log = parse_logfile(args.log)
+        log.require_motion_sensors()  # else '0 rows' says nothing of why
+        result = run_batch(Localizer.from_model(model), log)
     except (LogfileError, ValueError) as exc:
         raise failure(exc) from None
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -36,8 +36,8 @@ class TrainConfig:
     pdr_epochs: int = 30
     pdr_members: int = 1  # deep PDR ensemble: networks averaged (seeds seed + 1000 i)
     pdr_output: str = 'gain'  # segment models: 'gain' on Weinberg's step length | 'direct'
-    pdr_sideways: bool = True  # segment models: the walking-direction (angle) head
-    pdr_history_s: float = 8.0  # segment models: heading history of the correction head (0: none)
+    pdr_sideways: bool = False  # segment models: the walking-direction (angle) head
+    pdr_history_s: float = 0.0  # segment models: heading history of the correction head (0: none)
     pdr_augment_gain: float = 0.0  # segment models: acceleration gain augmentation
     labelled_fraction: float = 0.15
     wifi_max_epochs: int = 300
@@ -193,7 +193,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
 
     knn_arrays, knn_meta = knn.to_arrays()
     components = {
-        'pdr': Component(*pdr.model_state()),
+        'pdr': Component(*pdr.model_state(), arrays=True),  # run time reads the .npz
         'classic_pdr': Component({}, {'kind': 'classic_pdr', 'config': classic.to_dict()},
                                  arrays=True),
         'wifi': Component(*wifi.model_state()),
