@@ -90,8 +90,8 @@
     # changes only timers and log times.
     use_sim_time: false
     # Wait for every input however slow, on the marks of /stream_marks (in-band), never on
-    # the wall clock (lag unused), and end once every input has ended: for a recorded log or
-    # an EvaalAPI trial (ipin-loc run and ipin-loc evaal set it). false: live, lag decides.
+    # the wall clock (no `lag`), and end once every input has ended: for a recorded log or an
+    # EvaalAPI trial (ipin-loc run and ipin-loc evaal set it). false: live, `lag` decides.
     wait_for_marks: false
     # R = wifi_cov_scale * WiFi fix covariance. Range >= 0.
     # wifi_cov_scale: 1.0
