@@ -30,7 +30,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import re
 import sys
 import time
@@ -40,9 +39,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = Path(os.environ.get('IPIN_DATA', REPO.parent / 'shared' / 'data' / 'ipin2023'))
-RESULTS = REPO / 'benchmarks' / 'RESULTS.md'
-BEGIN = '<!-- eval_new_routes: begin (written by benchmarks/eval_new_routes.py) -->'
-END = '<!-- eval_new_routes: end -->'
+sys.path.insert(0, str(REPO / 'benchmarks'))
+from results_file import RESULTS, machine, now_utc, write_section  # noqa: E402
+
 TRIALS = ('01', '02', '03', '04', '05', '21', '22', '23', '24', '25', '26', '27')
 STAGE_COLUMNS = (('pdr', 'PDR'), ('wifi', 'WiFi'), ('kf', 'KF'), ('projected', 'final'))
 VAL_PATTERN = 'repetition03'
@@ -184,17 +183,6 @@ def summary_table(by_seed: dict[int, dict[str, dict]]) -> str:
     return '\n'.join(lines)
 
 
-def write_results(section: str) -> None:
-    text = RESULTS.read_text() if RESULTS.is_file() else '# ipin-loc benchmarks\n'
-    block = f'{BEGIN}\n{section}\n{END}'
-    if BEGIN in text and END in text:
-        head, rest = text.split(BEGIN, 1)
-        text = head + block + rest.split(END, 1)[1]
-    else:
-        text = text.rstrip('\n') + '\n\n' + block + '\n'
-    RESULTS.write_text(text)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--data', type=Path, default=DEFAULT_DATA, help='ipin2023 data folder')
@@ -260,12 +248,10 @@ def main(argv: list[str] | None = None) -> int:
                   f'{p75(r["classic"]["projected"]):.2f} m', flush=True)
         by_seed[seed] = per_trial
     minutes = (time.perf_counter() - started) / 60
-    machine = (f'{platform.machine()}, {os.cpu_count()} logical CPUs, Python '
-               f'{platform.python_version()}')
     seeds = ' '.join(map(str, args.seeds))
     subset = '' if set(per_trial) == set(TRIALS) else ' --trials ' + ' '.join(per_trial)
     tables = '\n\n'.join(f'Seed {seed}:\n\n{format_table(pt)}' for seed, pt in by_seed.items())
-    section = (f'## New routes (trained without the trial)\n\n'
+    section = (f'**New routes (trained without the trial).** '
                f"p75 (m) of the IPIN metric per stage: train on the validation split's training "
                f'logs minus every log of the trial, localise its repetition 03 from its first '
                f'landmark. Deep: the default system; Weinberg: the same with the Weinberg PDR; '
@@ -274,9 +260,8 @@ def main(argv: list[str] | None = None) -> int:
                f'{"" if set(per_trial) == set(TRIALS) else " (a subset of the 12)"}. Command: '
                f'`nice -n 10 .venv/bin/python benchmarks/eval_new_routes.py --seeds {seeds}'
                f'{subset}` ({minutes:.1f} min, {trained} of the {len(per_trial) * len(by_seed)} '
-               f'trainings included, the others from its cache) on '
-               f'{machine}, {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.\n\n'
-               f'{summary_table(by_seed)}\n\n{tables}\n')
+               f'trainings included, the others from its cache) on {machine()}, {now_utc()}.'
+               f'\n\n{summary_table(by_seed)}\n\n{tables}\n')
     print(section)
     if args.json:
         args.json.write_text(json.dumps(
@@ -284,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
                             else r[k]) for k in r} for t, r in pt.items()}
              for seed, pt in by_seed.items()}, indent=1) + '\n')
     if not args.no_results:
-        write_results(section)
+        write_section('eval_new_routes', section, 'benchmarks/eval_new_routes.py')
         print(f'wrote {RESULTS.relative_to(REPO)}')
     return 0
 

@@ -52,11 +52,11 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
 sys.path.insert(0, str(REPO / 'benchmarks'))
 from bench_io import machine  # noqa: E402
+from results_file import TITLE, write_section  # noqa: E402
 
 WHOLE_RUN_LOG_S = 239.0  # the whole-run row's log: the one nearest this long
 WHOLE_RUN = f'whole run --max ({WHOLE_RUN_LOG_S:.0f} s log)'  # the row's name (an interface)
 PHONES_P99_MS = 50.0
-BLOCK = re.compile(r'<!-- (\S+): begin .*?<!-- \1: end -->', re.S)  # other scripts' blocks
 
 
 def say(msg: str) -> None:
@@ -685,7 +685,7 @@ def write_results(out: Path, rows: list[Row], source: str, started: float,
     commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=REPO, text=True,
                             capture_output=True).stdout.strip() or '?'
     load1 = os.getloadavg()
-    head = (f'# ipin-loc benchmarks\n\n'
+    head = (f'{TITLE}\n'
             f'Date: {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(started))}. CPU: '
             f'{cpu_model()} ({os.cpu_count()} logical CPUs; {machine()}). Load average '
             f'(1 min) {load0[0]:.2f} at the start, {load1[0]:.2f} at the end. Commit {commit}. '
@@ -695,8 +695,8 @@ def write_results(out: Path, rows: list[Row], source: str, started: float,
     table = ['| metric | value | target | met | how measured |', '| --- | --- | --- | --- | --- |']
     table += ['| ' + ' | '.join(c.replace('|', '/') for c in r.cells()) + ' |' for r in rows]
     text = head + '\n'.join(table) + '\n'
-    kept = [m.group(0) for m in BLOCK.finditer(out.read_text())] if out.exists() else []
-    out.write_text(text + ''.join(f'\n{b}\n' for b in kept))
+    # its own section of RESULTS.md; every other section (other scripts') stays as it is
+    write_section('bench', text.removeprefix(f'{TITLE}\n'), 'make bench', out)
     out.with_suffix('.json').write_text(json.dumps(
         {'rows': [asdict(r) for r in rows], 'cpu': cpu_model(), 'source': source,
          'date_utc': time.strftime('%Y-%m-%dT%H:%MZ', time.gmtime(started))}, indent=2) + '\n')

@@ -223,7 +223,8 @@ class EvaalSession:
         # and the fusion in replay mode: it waits for its inputs on the source's stream marks
         # (in-band), never on the wall clock (no `lag`).
         graph = ProcessGraph(self.args.model, None, out=node_output,
-                             overrides={'kalman_fusion': {'replay': True}}, qos_mode=qos.REPLAY)
+                             overrides={'kalman_fusion': {'wait_for_marks': True}},
+                             qos_mode=qos.REPLAY)
         listener = RunListener(self.model.frame, False, self.args.record)
         stop = threading.Event()
         run_args = SimpleNamespace(timeout=None, record=self.args.record, stages=False)
