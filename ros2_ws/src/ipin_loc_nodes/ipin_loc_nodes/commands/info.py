@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ipin_loc_nodes.commands.errors import failure
 from ipin_loc_nodes.data.getsensordata import LogfileError, LogSummary, summarize_logfile
 
 
@@ -60,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     for i, path in enumerate(args.logs):
         try:
             log = summarize_logfile(path)  # flat memory, whatever the log's length
-        except LogfileError as exc:
-            print(f'ipin-loc info: {exc}', file=sys.stderr)
+        except LogfileError as exc:  # one line per unreadable log; the others still print
+            print(f'ipin-loc info: {failure(exc)}', file=sys.stderr)
             status = 1
             continue
         if i:

@@ -81,8 +81,11 @@ class PdrTrainConfig:
     labels: str = SEGMENT_LABELS  # 'segments' (segment loss) | 'steps' | 'constant' (paper)
     # --- segment models only ---
     output: str = 'gain'  # 'gain' on the Weinberg step length | 'direct' stride length
-    sideways: bool = True  # the angle head (walking direction relative to the phone heading)
-    history_s: float = 8.0  # causal heading history of the correction head (s); 0: no head
+    # The two heading heads are off by default: on the validation split they bought nothing
+    # inside the full system, and on routes not walked in training (eval_new_routes.py) they
+    # made it worse (README, the ablation's variants).
+    sideways: bool = False  # the angle head (walking direction relative to the phone heading)
+    history_s: float = 0.0  # causal heading history of the correction head (s); 0: no head
     step_weight: float = 0.1  # weight of the step-following stride-length term
     mask_stairs: bool = True  # leave out segments whose landmarks are on different floors
     phone_balance: bool = True  # every phone's logs weigh the same in total
@@ -436,6 +439,7 @@ class LogSequence:
 
     name: str
     phone: str
+    t_end: np.ndarray  # (N,) window ends (s)
     features: np.ndarray  # (N, 13, n) float32, heading-frame features
     side: np.ndarray  # (N, N_SIDE) float32
     history: np.ndarray | None  # (N, H, N_HISTORY) float32 (None: no correction head)
@@ -510,7 +514,7 @@ def prepare_sequence(log: SensorLog, frame: LocalFrame, config: PdrTrainConfig,
     xy, floor, _ = pseudo_positions(log, frame, t_end - window.stride_s / 2, 'steps', step_t)
     idx = np.flatnonzero(use)
     return LogSequence(
-        name=str(log.path), phone=log.phone_model,
+        name=str(log.path), phone=log.phone_model, t_end=t_end[idx],
         features=np.stack(feats)[idx], side=np.stack(side)[idx],
         history=np.stack(hist)[idx] if hist else None,
         step_length=np.asarray(length)[idx], heading=np.asarray(heading)[idx],

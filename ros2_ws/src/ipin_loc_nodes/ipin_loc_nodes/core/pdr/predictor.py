@@ -11,7 +11,8 @@ Two kinds of models (the meta's `labels`):
   walking direction relative to the tracked phone heading and a heading correction from the
   stream's recent heading cues (`HeadingHistory`); `segment_motion` turns them into the step,
   the same function at training and at run time.
-Training lives in `offline.pdr_training`.
+Both run their network's numpy twin (core.nn_infer): torch is for training
+(`offline.pdr_training`), never imported at run time.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
+from ipin_loc_nodes.core import nn_infer
 from ipin_loc_nodes.core.pdr.features import (
     FEATURES,
     HEADING_HISTORY,
@@ -31,7 +32,6 @@ from ipin_loc_nodes.core.pdr.features import (
     side_features,
 )
 from ipin_loc_nodes.core.pdr.heading import HeadingConfig, HeadingTracker
-from ipin_loc_nodes.core.pdr.models import build_model, build_segment_model
 from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdr, WeinbergPdrConfig
 from ipin_loc_nodes.core.types import PdrStep
 from ipin_loc_nodes.core.windows import ImuWindow, WindowConfig
@@ -47,12 +47,18 @@ CORRECTION_MAX_RAD = 0.5  # heading correction from the history: within 29 degre
 MIN_VAR = 1e-4  # m^2 per axis and step: no step is exact
 
 
-def model_input(x: torch.Tensor, kind: str, eps: float) -> torch.Tensor:
-    """Normalised features (B, C, n) -> network input: as is, or recurrence plots (B, C, n, n)
-    (the same as core.windows.recurrence_plots with mean 0, std 1)."""
+def model_input(x, kind: str, eps: float):
+    """Normalised features (B, C, n), a torch tensor (training) -> network input: as is, or
+    recurrence plots (B, C, n, n) (the same as core.windows.recurrence_plots with mean 0, std
+    1; at run time core.nn_infer.recurrence_plots)."""
     if kind == 'rp':
-        return (torch.abs(x[..., :, None] - x[..., None, :]) <= eps).float()
+        return ((x[..., :, None] - x[..., None, :]).abs() <= eps).float()
     return x
+
+
+def numpy_input(x: np.ndarray, kind: str, eps: float) -> np.ndarray:
+    """model_input for the numpy twin: float32 features (B, C, n) -> its input."""
+    return nn_infer.recurrence_plots(x, eps) if kind == 'rp' else x
 
 
 def segment_motion(gain, angle, correction, logits, step_length, heading, output: str, lib):
@@ -73,10 +79,10 @@ def segment_motion(gain, angle, correction, logits, step_length, heading, output
 class PdrModel:
     """Trained weights plus everything needed to use them (JSON-able meta)."""
 
-    state_dict: dict[str, torch.Tensor]
+    state_dict: dict  # name -> torch tensor (training) or numpy array (a bundle's .npz)
     meta: dict = field(default_factory=dict)
 
-    def model_state(self) -> tuple[dict[str, torch.Tensor], dict]:
+    def model_state(self) -> tuple[dict, dict]:
         return self.state_dict, self.meta
 
 
@@ -91,8 +97,9 @@ def is_segment_model(meta: dict) -> bool:
     return meta.get('labels') == SEGMENT_LABELS
 
 
-def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
-    """A PdrModel from saved parts; checks that the weights fit the described network."""
+def load_pdr(state_dict: dict, meta: dict) -> PdrModel:
+    """A PdrModel from saved parts; checks that the weights fit the described network
+    (ValueError naming what does not)."""
     keys = _SEGMENT_META_KEYS if is_segment_model(meta) else _META_KEYS
     missing = [k for k in keys if k not in meta]
     if missing or meta.get('kind', 'deep_pdr') != 'deep_pdr':
@@ -111,7 +118,7 @@ def load_pdr(state_dict: dict[str, torch.Tensor], meta: dict) -> PdrModel:
     return PdrModel(state_dict=dict(state_dict), meta=dict(meta))
 
 
-def member_states(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[dict]:
+def member_states(meta: dict, state_dict: dict) -> list[dict]:
     """The state dict of each network of the (ensemble) model."""
     n = int(meta.get('n_members', 1))
     if n == 1:
@@ -123,8 +130,11 @@ def member_states(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[dict]
     return out
 
 
-def build_network(meta: dict) -> torch.nn.Module:
-    """The (untrained) network the meta describes."""
+def build_network(meta: dict):
+    """The (untrained) torch network the meta describes (training)."""
+    # on purpose: torch is for training; the run time runs the numpy twin (_build_members)
+    from ipin_loc_nodes.core.pdr.models import build_model, build_segment_model
+
     n_samples = WindowConfig(**meta['window']).n_samples
     if is_segment_model(meta):
         hist = int(meta['history_len'])
@@ -134,18 +144,33 @@ def build_network(meta: dict) -> torch.nn.Module:
     return build_model(meta['arch'], meta['input'], int(meta['in_channels']), n_samples)
 
 
-def _build_members(meta: dict, state_dict: dict[str, torch.Tensor]) -> list[torch.nn.Module]:
+def _build_members(meta: dict, state_dict: dict) -> list:
+    """The numpy twin of each member's network (core.nn_infer), its weights checked by a
+    first forward pass on inputs of the described shapes."""
     nets = []
+    n, channels = WindowConfig(**meta['window']).n_samples, int(meta['in_channels'])
+    segment = is_segment_model(meta)
+    x = np.zeros((1, channels, n), np.float32)
+    if segment:
+        hist = int(meta['history_len'])
+        probe = (x, np.zeros((1, len(meta['side_mean'])), np.float32),
+                 np.zeros((1, hist, len(HEADING_HISTORY)), np.float32) if hist else None)
+    else:
+        probe = (numpy_input(x, meta['input'], meta['rp_eps']),)
     for state in member_states(meta, state_dict):
-        net = build_network(meta)
-        net.load_state_dict(state)
-        net.eval()
+        net = (nn_infer.segment_pdr_net(meta['arch'], state) if segment
+               else nn_infer.pdr_net(meta['arch'], meta['input'], state))
+        try:
+            net(*probe)
+        except ValueError as exc:  # numpy's 'matmul: ... mismatch' and the like
+            raise ValueError(f'deep PDR weights do not fit its {channels} x {n} windows: '
+                             f'{exc}') from None
         nets.append(net)
     return nets
 
 
 class PdrPredictor:
-    """Loads the weights once and predicts one window at a time (CPU, inference mode).
+    """Loads the weights once and predicts one window at a time (the numpy twin).
 
     `predict_many` is a loop over `predict`, so the batch path gives bit for bit what the node
     gives (a batched forward pass may round differently)."""
@@ -190,13 +215,12 @@ class PdrPredictor:
         if heading is not None:
             h = float(heading)
         fwd = left = p_walk = 0.0
-        with torch.inference_mode():  # the ensemble's mean displacement and P(walking)
-            for net, (mean, std) in zip(self.nets, self._norms):
-                xn = torch.from_numpy(((feats - mean) / std).astype(np.float32))[None]
-                d_hat, logits = net(model_input(xn, self.meta['input'], self.meta['rp_eps']))
-                p_walk += float(torch.softmax(logits, dim=1)[0, 1]) / len(self.nets)
-                fwd += float(d_hat[0, 0]) / len(self.nets)
-                left += float(d_hat[0, 1]) / len(self.nets)
+        for net, (mean, std) in zip(self.nets, self._norms):  # the ensemble's mean
+            xn = ((feats - mean) / std).astype(np.float32)[None]  # displacement and P(walking)
+            d_hat, logits = net(numpy_input(xn, self.meta['input'], self.meta['rp_eps']))
+            p_walk += float(nn_infer.softmax(logits, axis=1)[0, 1]) / len(self.nets)
+            fwd += float(d_hat[0, 0]) / len(self.nets)
+            left += float(d_hat[0, 1]) / len(self.nets)
         if self.meta['gate_still'] and p_walk < 0.5:
             fwd = left = 0.0
         yaw = h + self.heading_offset
@@ -220,23 +244,21 @@ class PdrPredictor:
             if history is None:
                 raise ValueError('this deep PDR model needs the heading history of its stream '
                                  '(core.pdr.predictor.StreamingDeepPdr)')
-            hist = torch.from_numpy(np.asarray(history, np.float32))[None]
+            hist = np.asarray(history, np.float32)[None]
         dx = dy = p_walk = 0.0
         yaw = []
-        with torch.inference_mode():
-            for net, (mean, std), (s_mean, s_std) in zip(self.nets, self._norms,
-                                                          self._side_norms):
-                xn = torch.from_numpy(((feats - mean) / std).astype(np.float32))[None]
-                sn = torch.from_numpy(((side - s_mean) / s_std).astype(np.float32))[None]
-                gain, angle, corr, logits = net(xn, sn, hist)
-                mx, my, _, p, y = segment_motion(
-                    float(gain[0]), float(angle[0]) if self.sideways else 0.0, float(corr[0]),
-                    np.asarray(logits[0], np.float64), length, h + self.heading_offset,
-                    self.meta['output'], np)
-                dx += float(mx) / len(self.nets)
-                dy += float(my) / len(self.nets)
-                p_walk += float(p) / len(self.nets)
-                yaw.append(float(y))
+        for net, (mean, std), (s_mean, s_std) in zip(self.nets, self._norms, self._side_norms):
+            xn = ((feats - mean) / std).astype(np.float32)[None]
+            sn = ((side - s_mean) / s_std).astype(np.float32)[None]
+            gain, angle, corr, logits = net(xn, sn, hist)
+            mx, my, _, p, y = segment_motion(
+                float(gain[0]), float(angle[0]) if self.sideways else 0.0, float(corr[0]),
+                np.asarray(logits[0], np.float64), length, h + self.heading_offset,
+                self.meta['output'], np)
+            dx += float(mx) / len(self.nets)
+            dy += float(my) / len(self.nets)
+            p_walk += float(p) / len(self.nets)
+            yaw.append(float(y))
         var = self.meta['var_per_m'] * math.hypot(dx, dy) + MIN_VAR
         yaw_mean = float(np.angle(np.sum(np.exp(1j * np.asarray(yaw)))))
         return PdrStep(dx=dx, dy=dy, walking_prob=p_walk, var=float(var)), yaw_mean
