@@ -230,14 +230,12 @@ def bad_bundles(folder: Path, good: Path) -> dict[str, Path]:
     def rewrite(path: Path, text: str) -> None:
         (path / 'manifest.json').write_text(text)
 
-    for comp in ('paths', 'knn'):
-        path = copy(f'truncated_{comp}_npz')
-        data = (path / f'{comp}.npz').read_bytes()
-        (path / f'{comp}.npz').write_bytes(data[:len(data) // 3])
-    for comp in ('pdr', 'wifi'):
-        path = copy(f'truncated_{comp}_pt')
-        data = (path / f'{comp}.pt').read_bytes()
-        (path / f'{comp}.pt').write_bytes(data[:len(data) // 2])
+    entries = manifest(Path(good))['components']
+    for comp in ('paths', 'knn', 'pdr', 'wifi'):  # the file each is read from: .npz or .pt
+        path = copy(f'truncated_{comp}')
+        read = path / entries[comp].get('arrays', entries[comp]['file'])
+        data = read.read_bytes()
+        read.write_bytes(data[:len(data) // 3])
     path = copy('flipped_wifi_pt')
     data = bytearray((path / 'wifi.pt').read_bytes())
     for i in range(100, len(data), len(data) // 40):

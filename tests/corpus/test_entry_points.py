@@ -89,7 +89,7 @@ def test_info(logs, walks, capsys):
 def test_convert(logs, walks, tmp_path, capsys):
     for name, path in logs.items():
         out = tmp_path / f'{name}.mcap'
-        rc = main(['convert', str(path), str(out)])
+        rc = main(['convert', str(path), str(out), '--log-frame'])
         if name in NOT_LOCALIZABLE:
             assert rc == 0 and out.is_file()
             capsys.readouterr()
@@ -99,9 +99,9 @@ def test_convert(logs, walks, tmp_path, capsys):
     assert not [p for p in tmp_path.iterdir() if p.suffix != '.mcap']  # no temporary left
     log = walks['hostile_walk']
     before = log.read_bytes()
-    one_line_error(capsys, main(['convert', str(log), str(log)]), 'convert')
+    one_line_error(capsys, main(['convert', str(log), str(log), '--log-frame']), 'convert')
     assert log.read_bytes() == before  # main: the log replaced by an MCAP
-    assert main(['convert', str(log), str(tmp_path / 'walk.mcap')]) == 0
+    assert main(['convert', str(log), str(tmp_path / 'walk.mcap'), '--log-frame']) == 0
 
 
 def test_damaged_walk_gives_the_walks_estimates(walks, tiny_bundle, tmp_path, capsys):
@@ -192,9 +192,9 @@ def unread(bundle) -> set[str]:
     kNN (ablation only), and the network when Weinberg is the bundle's default PDR."""
     from ipin_loc_nodes.data.model import Model
 
-    out = {'truncated_knn_npz', 'nan_arrays'}
+    out = {'truncated_knn', 'nan_arrays'}
     if Model.load(bundle).default_pdr != 'deep':
-        out.add('truncated_pdr_pt')
+        out.add('truncated_pdr')
     return out
 
 
@@ -244,7 +244,7 @@ def test_each_node_refuses_a_bad_bundle_in_one_line(bundles, tiny_bundle, ros_en
             assert refused or name in unread(tiny_bundle), f'{name}: every node started'
     finally:
         context.try_shutdown()
-    proc = subprocess.run(node_command('wifi_locator', bundles['truncated_wifi_pt']),
+    proc = subprocess.run(node_command('wifi_locator', bundles['truncated_wifi']),
                           env=ros_env, capture_output=True, text=True, timeout=120)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
