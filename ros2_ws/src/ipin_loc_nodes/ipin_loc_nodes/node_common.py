@@ -61,8 +61,9 @@ class GuardedNode(Node):
     node has its NodeDiagnostics as `diag`; else logged, at most once per WARN period) and
     the node serves the next message. One raised because the context is shutting down (a
     publisher whose context is gone under a timer) is the end of the node, not an error: it
-    is dropped without a word, as a KeyboardInterrupt then is (the spin loop ends on the
-    context)."""
+    is dropped without a word. A KeyboardInterrupt (SIGINT) raised inside a callback shuts
+    the context down, so the spin loop ends as on any stop, without rclpy's executor logging
+    it as FATAL."""
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         guarded = self._guarded_callback(callback, topic)
@@ -76,9 +77,8 @@ class GuardedNode(Node):
         def guarded(msg) -> None:
             try:
                 callback() if msg is None else callback(msg)
-            except KeyboardInterrupt:
-                if self.context.ok():
-                    raise
+            except KeyboardInterrupt:  # Ctrl-C landed in a callback: the end, not an error
+                self.context.try_shutdown()  # (the spin loop ends on the context)
             except Exception as exc:
                 if self.context.ok():
                     self._callback_failed(what, exc)
@@ -289,6 +289,7 @@ def tf_publisher(node: Node, diag: NodeDiagnostics) -> GuardedPublisher | None:
 
 def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     """The main() of ros2/demos, plus a clean exit on start-up errors."""
+    interrupts_end_the_context_only()
     try:
         rclpy.init(args=args)
     except Exception as exc:  # rcl raises a bare RCLError for a bad --params-file
@@ -314,17 +315,19 @@ def run_node(node_cls: type[Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        ignore_further_interrupts()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-def ignore_further_interrupts() -> None:
-    """The node is ending: a second SIGINT (Ctrl-C reaches the whole process group, then the
-    graph's stop() sends its own) must not raise a KeyboardInterrupt into the clean-up (a
-    traceback from torch's exit handlers). SIGTERM and SIGKILL still end the process."""
+def interrupts_end_the_context_only() -> None:
+    """Before rclpy.init: SIGINT then ends the node through rclpy's own handler alone (the
+    context shuts down, the spin loop ends), never as Python's KeyboardInterrupt, which lands
+    anywhere: in a callback (the EventsExecutor logs it as FATAL, 'Exception in timers
+    callback') or in the clean-up (a traceback from torch's exit handlers), and a second
+    SIGINT (Ctrl-C reaches the whole process group, then the graph's stop() sends its own)
+    changes nothing. SIGTERM is rclpy's too; SIGKILL still ends the process."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread (a node run inside a test): nothing to do

@@ -28,7 +28,7 @@ from ipin_loc_msgs_py.topics import NODES
 from ipin_loc_nodes.data.model_bundle import BundleError
 from ipin_loc_nodes.node_common import (
     StartupError,
-    ignore_further_interrupts,
+    interrupts_end_the_context_only,
     new_executor,
     spin,
 )
@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--set', action='append', default=[], metavar='NODE:KEY=VALUE')
     args = parser.parse_args(argv)
     ros_args = ['--ros-args', '--params-file', args.params] if args.params else []
+    interrupts_end_the_context_only()
     try:
         rclpy.init(args=['container', *ros_args])
     except Exception as exc:  # rcl raises a bare RCLError for a bad --params-file
@@ -101,7 +102,6 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        ignore_further_interrupts()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
