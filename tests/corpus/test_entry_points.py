@@ -89,7 +89,7 @@ def test_info(logs, walks, capsys):
 def test_convert(logs, walks, tmp_path, capsys):
     for name, path in logs.items():
         out = tmp_path / f'{name}.mcap'
-        rc = main(['convert', str(path), str(out)])
+        rc = main(['convert', str(path), str(out), '--log-frame'])
         if name in NOT_LOCALIZABLE:
             assert rc == 0 and out.is_file()
             capsys.readouterr()
@@ -99,9 +99,9 @@ def test_convert(logs, walks, tmp_path, capsys):
     assert not [p for p in tmp_path.iterdir() if p.suffix != '.mcap']  # no temporary left
     log = walks['hostile_walk']
     before = log.read_bytes()
-    one_line_error(capsys, main(['convert', str(log), str(log)]), 'convert')
+    one_line_error(capsys, main(['convert', str(log), str(log), '--log-frame']), 'convert')
     assert log.read_bytes() == before  # main: the log replaced by an MCAP
-    assert main(['convert', str(log), str(tmp_path / 'walk.mcap')]) == 0
+    assert main(['convert', str(log), str(tmp_path / 'walk.mcap'), '--log-frame']) == 0
 
 
 def test_damaged_walk_gives_the_walks_estimates(walks, tiny_bundle, tmp_path, capsys):
