@@ -167,7 +167,7 @@ def test_info_command_output(tmp_path):
     bad.write_text('')
     rc = subprocess.run([IPIN_LOC, 'info', str(path), str(bad)], capture_output=True, text=True)
     assert rc.returncode == 1
-    assert f'{bad}: empty logfile' in rc.stderr
+    assert f'ipin-loc info: empty logfile: {bad}' in rc.stderr
     out = rc.stdout
     assert 'samsung SM-G930F (Android 8.0.0)' in out
     assert 'ACCE        2 samples' in out

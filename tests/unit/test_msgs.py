@@ -22,7 +22,7 @@ access_points = st.builds(
     frequency_mhz=st.integers(-2**31, 2**31 - 1),
     rss_dbm=finite,
 )
-log_times = st.floats(0.0, 2.0**31 - 1.0)
+log_times = st.floats(0.0, 2.0**31 - 1.0, exclude_max=True)  # what stamps.is_log_time accepts
 scans = st.builds(WifiScan, stamp=log_times, access_points=st.lists(access_points, max_size=8))
 
 
