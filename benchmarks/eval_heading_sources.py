@@ -26,9 +26,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_file import provenance, write_section  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
@@ -163,7 +167,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA, help='folder of the logs')
     parser.add_argument('--markdown', type=Path, help='write the table here')
+    parser.add_argument('--no-results', action='store_true',
+                        help='do not write the eval_heading_sources section of RESULTS.md')
     args = parser.parse_args(argv)
+    started = time.perf_counter()
 
     from ipin_loc_nodes.core.pdr.weinberg import WeinbergPdrConfig
     from ipin_loc_nodes.data.landmarks import frame_for_logs
@@ -192,12 +199,17 @@ def main(argv: list[str] | None = None) -> int:
                      f'{math.degrees(np.percentile(err, 75)):.1f} | '
                      f'{np.percentile(pdr, 75):.2f} |')
         print(lines[-1], flush=True)
-    text = ('Hand-made headings for the Weinberg PDR, validation split '
-            '(`benchmarks/eval_heading_sources.py`)\n\n' + '\n'.join(lines) + '\n')
+    text = (provenance('.venv/bin/python benchmarks/eval_heading_sources.py',
+                       'Weinberg PDR fitted on repetitions 01-02 + trials 51, 52, each '
+                       'heading on the 12 repetition03 logs',
+                       (time.perf_counter() - started) / 60)
+            + '\n\n' + '\n'.join(lines) + '\n')
     print()
     print(text)
     if args.markdown:
         args.markdown.write_text(text)
+    if not args.no_results:
+        write_section('eval_heading_sources', text, 'benchmarks/eval_heading_sources.py')
     return 0
 
 

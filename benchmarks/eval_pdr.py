@@ -38,6 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_file import provenance, write_section  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023' / 'logfiles'
 PDRS = ('weinberg', 'deep')
@@ -251,12 +254,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA, help='folder of the logs')
     parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2])
     parser.add_argument('--model-dir', type=Path, default=REPO / 'out' / 'eval_pdr',
-                        help='bundles go to DIR/<config>/seed<N> (an existing one is reused)')
+                        help='bundles go to DIR/<TrainConfig hash>/seed<N> (an existing one is '
+                        'reused)')
     parser.add_argument('--config', nargs='*', default=[], metavar='FIELD=VALUE',
                         help='TrainConfig fields to change, e.g. pdr_labels=steps')
     parser.add_argument('--bootstrap', type=int, default=1000, help='bootstrap draws')
     parser.add_argument('--json', type=Path, help='write the results here')
     parser.add_argument('--markdown', type=Path, help='write the markdown tables here')
+    parser.add_argument('--no-results', action='store_true',
+                        help='do not write the eval_pdr section of benchmarks/RESULTS.md')
     args = parser.parse_args(argv)
 
     from ipin_loc_nodes.data.model import Model
@@ -269,8 +275,10 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     overrides = parse_overrides(args.config)
-    tag = hashlib.sha256(json.dumps(overrides, sort_keys=True).encode()).hexdigest()[:8] \
-        if overrides else 'default'
+    # Bundles are cached per TrainConfig (a changed default trains anew; a changed code does
+    # not: give another --model-dir then).
+    tag = hashlib.sha256(json.dumps(dataclasses.asdict(TrainConfig(**overrides)),
+                                    sort_keys=True).encode()).hexdigest()[:10]
     train_paths, val_paths = split_validation(find_logs([args.data]), 'repetition03')
     if not val_paths:
         print(f'eval_pdr: no *repetition03 logs in {args.data}', file=sys.stderr)
@@ -296,15 +304,19 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True)
     draws = bootstrap_draws(len(val), args.bootstrap)
     summary = summarise(per_seed, args.seeds, draws)
-    header = (f'PDR measurements on the validation split ({len(val)} logs), '
-              f'`benchmarks/eval_pdr.py --seeds {" ".join(map(str, args.seeds))}'
-              + (f' --config {" ".join(args.config)}' if args.config else '') + '`')
-    text = markdown(summary, args.seeds, header)
+    command = (f'.venv/bin/python benchmarks/eval_pdr.py --seeds {" ".join(map(str, args.seeds))}'
+               + (f' --config {" ".join(args.config)}' if args.config else ''))
+    config = ('train on repetitions 01-02 + trials 51, 52 (TrainConfig defaults'
+              + (f', {", ".join(args.config)}' if args.config else '') + f'), validate on the '
+              f'{len(val)} repetition03 logs; {args.bootstrap} bootstrap draws over logs')
+    minutes = (time.perf_counter() - started) / 60
+    text = markdown(summary, args.seeds, provenance(command, config, minutes))
     print()
     print(text)
-    print(f'({time.perf_counter() - started:.0f} s)')
     if args.markdown:
         args.markdown.write_text(text)
+    if not args.no_results and not overrides:
+        write_section('eval_pdr', text, 'benchmarks/eval_pdr.py')
     if args.json:
         args.json.write_text(json.dumps({'config': overrides, 'seeds': args.seeds,
                                          'summary': summary}, indent=1) + '\n')
