@@ -192,9 +192,9 @@ def unread(bundle) -> set[str]:
     kNN (ablation only), and the network when Weinberg is the bundle's default PDR."""
     from ipin_loc_nodes.data.model import Model
 
-    out = {'truncated_knn_npz', 'nan_arrays'}
+    out = {'truncated_knn', 'nan_arrays'}
     if Model.load(bundle).default_pdr != 'deep':
-        out.add('truncated_pdr_pt')
+        out.add('truncated_pdr')
     return out
 
 
@@ -244,7 +244,7 @@ def test_each_node_refuses_a_bad_bundle_in_one_line(bundles, tiny_bundle, ros_en
             assert refused or name in unread(tiny_bundle), f'{name}: every node started'
     finally:
         context.try_shutdown()
-    proc = subprocess.run(node_command('wifi_locator', bundles['truncated_wifi_pt']),
+    proc = subprocess.run(node_command('wifi_locator', bundles['truncated_wifi']),
                           env=ros_env, capture_output=True, text=True, timeout=120)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
