@@ -83,7 +83,7 @@ class PdrTrainConfig:
     output: str = 'gain'  # 'gain' on the Weinberg step length | 'direct' stride length
     # The two heading heads are off by default: on the validation split they bought nothing
     # inside the full system, and on routes not walked in training (eval_new_routes.py) they
-    # made it worse (README, the ablation's variants).
+    # made it worse; the ablation keeps them as variants.
     sideways: bool = False  # the angle head (walking direction relative to the phone heading)
     history_s: float = 0.0  # causal heading history of the correction head (s); 0: no head
     step_weight: float = 0.1  # weight of the step-following stride-length term
@@ -101,7 +101,7 @@ class PdrTrainConfig:
     val_fraction: float = 0.2  # share of the training logs held out for early stopping
     seed: int = 0
     # One thread: with two, the same seed and data did not always give the same model (see
-    # the README's accuracy notes); one thread is repeatable.
+    # CHANGELOG.md); one thread is repeatable.
     threads: int = 1
     gate_still: bool = True  # predictor: zero displacement when P(walking) < 0.5
     window: WindowConfig = WindowConfig()

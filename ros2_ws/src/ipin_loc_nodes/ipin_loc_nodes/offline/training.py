@@ -55,7 +55,7 @@ class TrainConfig:
     heading_map_weight: float = 1.0  # the filter's position-dependent heading correction (0: off)
     # What the graph and run --batch use: 'deep' | 'weinberg'. The segment-loss deep PDR: on
     # the validation split, inside the full system, it beat Weinberg on every seed
-    # (benchmarks/eval_pdr.py, README), so it is the default; Weinberg stays selectable.
+    # (benchmarks/eval_pdr.py, RESULTS.md), so it is the default; Weinberg stays selectable.
     default_pdr: str = 'deep'
 
 
