@@ -88,6 +88,9 @@ class PdrTrainConfig:
     history_s: float = 0.0  # causal heading history of the correction head (s); 0: no head
     step_weight: float = 0.1  # weight of the step-following stride-length term
     mask_stairs: bool = True  # leave out segments whose landmarks are on different floors
+    # ... and follow the step pseudo labels' 2-D stride length there with this weight instead
+    # (a stairs segment's windows are otherwise left to what flat walking taught the network)
+    stairs_step_weight: float = 1.0
     phone_balance: bool = True  # every phone's logs weigh the same in total
     augment_gain: float = 0.0  # acceleration gain drawn in [1 - a, 1 + a] per log and epoch
     gyro_noise: float = 0.05  # noise on the normalised gyroscope inputs (training only)
@@ -452,6 +455,7 @@ class LogSequence:
     floor: np.ndarray  # (N,)
     seg_share: np.ndarray  # (S, N) share of each window's stride inside each segment
     seg_disp: np.ndarray  # (S, 2) the segment's true displacement (map, m)
+    stairs: np.ndarray | None = None  # (N,) bool: the stride lies in a masked (stairs) segment
 
     @property
     def seg_len(self) -> np.ndarray:
@@ -511,6 +515,8 @@ def prepare_sequence(log: SensorLog, frame: LocalFrame, config: PdrTrainConfig,
     labels = window_labels(log, frame, t_end, window.stride_s, 'steps', step_t)
     use = share.sum(axis=0) > 0
     use |= labels.valid
+    stairs = segment_shares(t_end, window.stride_s, shift, lm.t,
+                            ~keep & (np.diff(lm.t) > 0)).sum(axis=0) > 0
     xy, floor, _ = pseudo_positions(log, frame, t_end - window.stride_s / 2, 'steps', step_t)
     idx = np.flatnonzero(use)
     return LogSequence(
@@ -520,7 +526,7 @@ def prepare_sequence(log: SensorLog, frame: LocalFrame, config: PdrTrainConfig,
         step_length=np.asarray(length)[idx], heading=np.asarray(heading)[idx],
         walking=labels.walking[idx], labelled=labels.valid[idx], step_disp=labels.disp[idx],
         xy=xy[idx], floor=np.asarray(floor)[idx], seg_share=share[:, idx],
-        seg_disp=(lm.xy[1:] - lm.xy[:-1])[keep])
+        seg_disp=(lm.xy[1:] - lm.xy[:-1])[keep], stairs=stairs[idx])
 
 
 def history_length(config: PdrTrainConfig) -> int:
@@ -647,6 +653,8 @@ class _Tensors:
         self.walk_idx = torch.from_numpy(np.flatnonzero(walk_lab))
         self.walk_len = torch.from_numpy(
             np.linalg.norm(d.step_disp[walk_lab], axis=1).astype(np.float32))
+        stairs = d.stairs if d.stairs is not None else np.zeros(len(walk_lab), bool)
+        self.stairs_idx = torch.from_numpy(np.flatnonzero(walk_lab[walk_lab] & stairs[walk_lab]))
 
 
 def _segment_forward(net, t: _Tensors, config: PdrTrainConfig, sideways: bool,
@@ -731,9 +739,12 @@ def _train_segment_member(data: list[LogSequence], offset: float, config: PdrTra
                 pred, fwd, logits = _segment_forward(net, t, config, config.sideways, gain_aug,
                                                      noise)
                 loss = segment_loss(pred, t.seg_disp, t.seg_len)
-                if config.step_weight > 0 and len(t.walk_idx):
-                    loss = loss + config.step_weight * (
-                        (fwd[t.walk_idx] - t.walk_len) ** 2).mean()
+                if len(t.walk_idx):
+                    step_err = (fwd[t.walk_idx] - t.walk_len) ** 2
+                    if config.step_weight > 0:
+                        loss = loss + config.step_weight * step_err.mean()
+                    if config.stairs_step_weight > 0 and len(t.stairs_idx):
+                        loss = loss + config.stairs_step_weight * step_err[t.stairs_idx].mean()
                 if config.alpha > 0 and len(t.lab_idx):
                     loss = loss + config.alpha * ce(logits[t.lab_idx], t.walk)
                 loss = weight[i] * loss
