@@ -3,6 +3,7 @@ simulated logs), save/load; one real-data check that skips without the IPIN logs
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import io
 import json
@@ -26,7 +27,7 @@ from ipin_loc_nodes.core.wifi.features import (
 )
 from ipin_loc_nodes.core.wifi.knn import KnnLocator
 from ipin_loc_nodes.core.wifi.novelty import LATENTS_KEY, NoveltyConfig
-from ipin_loc_nodes.core.wifi.vae import VaeLocator, load_wifi
+from ipin_loc_nodes.core.wifi.vae import VaeLocator, WifiEnsemble, load_wifi
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.landmarks import frame_for_logs, interpolate_constant_speed, landmarks_of
 from ipin_loc_nodes.offline.wifi_training import (
@@ -209,18 +210,24 @@ def test_invalid_scans_give_invalid_fixes(tiny_model):
     assert sum(good.floor_prob.values()) == pytest.approx(1.0)
 
 
-def test_save_load_round_trip_gives_identical_fixes(tiny_model, sim):
-    _, test, _ = sim
-    state, meta = tiny_model.model_state()
+def assert_round_trip_gives_identical_fixes(model, scans) -> None:
+    """The model through torch.save / JSON and back locates every scan bit for bit alike."""
+    state, meta = model.model_state()
     buf = io.BytesIO()
     torch.save(state, buf)
     buf.seek(0)
     loaded = load_wifi(torch.load(buf, weights_only=True), json.loads(json.dumps(meta)))
-    a, b = VaeLocator(tiny_model), VaeLocator(loaded)
-    for s in test[0].wifi:
+    a, b = VaeLocator(model), VaeLocator(loaded)
+    for s in scans:
         fa, fb = a.locate(s), b.locate(s)
         assert (fa.x, fa.y, fa.floor, fa.valid) == (fb.x, fb.y, fb.floor, fb.valid) or not fa.valid
         np.testing.assert_array_equal(fa.cov, fb.cov)
+
+
+def test_save_load_round_trip_gives_identical_fixes(tiny_model, sim):
+    _, test, _ = sim
+    assert_round_trip_gives_identical_fixes(tiny_model, test[0].wifi)
+    state, meta = tiny_model.model_state()
     with pytest.raises(ValueError, match='not a wifi_vae model'):
         load_wifi(state, {**meta, 'format': 'something else'})
 
@@ -250,7 +257,7 @@ def test_novel_scans_get_an_inflated_covariance_or_are_rejected(tiny_model, sim)
     assert np.median(ratios) < 1.5  # another walk of the same building: in distribution
     odd = scan(9.0, *[(b, -30.0) for b in tiny_model.vocab.bssids])
     fix = keep.locate(odd)
-    assert fix.valid and fix.novelty > 3.0
+    assert fix.valid and fix.novelty > max(1.2, 2.0 * max(ratios))  # far beyond the walk's
     np.testing.assert_allclose(fix.cov, old.locate(odd).cov * fix.novelty**2)
     strict = VaeLocator(tiny_model, NoveltyConfig(novelty_reject_ratio=fix.novelty - 0.1))
     rejected = strict.locate(odd)
@@ -263,6 +270,133 @@ def test_config_rejects_bad_values():
         WifiTrainConfig(labelled_fraction=0.0)
     with pytest.raises(ValueError, match='labels'):
         WifiTrainConfig(labels='magic')
+    with pytest.raises(ValueError, match='regressor'):
+        WifiTrainConfig(regressor='magic')
+    with pytest.raises(ValueError, match='soft_labels'):
+        WifiTrainConfig(soft_labels='magic')
+
+
+def test_a_bundle_of_the_first_format_loads_and_locates_as_before(tiny_model, sim):
+    """Bundles written before the input options (format 1: raw RSS, the regressor head)."""
+    _, test, _ = sim
+    state, meta = tiny_model.model_state()
+    assert meta['input'] == {'mask': False, 'offsets': None}
+    assert meta['regressor'] == {'kind': 'head'}
+    old = {k: v for k, v in meta.items() if k not in ('input', 'regressor', 'phone_offsets_db')}
+    old['format'] = 'ipin-loc wifi_vae 1'
+    old['arch'] = {k: v for k, v in meta['arch'].items() if k != 'n_inputs'}
+    a, b = VaeLocator(tiny_model), VaeLocator(load_wifi(state, old))
+    for s in test[0].wifi[:30]:
+        fa, fb = a.locate(s), b.locate(s)
+        assert (fa.x, fa.y, fa.valid) == (fb.x, fb.y, fb.valid) or not fa.valid
+
+
+def test_locators_drop_and_count_bad_readings(tiny_model, sim):
+    """Duplicated BSSIDs and RSS outside [-120, 0] dBm: dropped and counted, the fix that of
+    the clean scan; a scan of unknown APs only: no fix."""
+    train, _, frame = sim
+    knn = fit_knn(train, frame, k=3)
+    known = tiny_model.vocab.bssids
+    good = scan(5.0, *[(b, -60.0 - 3 * i) for i, b in enumerate(known[:6])])
+    bad = WifiScan(5.0, good.access_points + (
+        AccessPoint(known[0], 'ssid', 2412, -90.0), AccessPoint(known[1], 'ssid', 2412, 12.0),
+        AccessPoint(known[2], 'ssid', 2412, -300.0)))
+    for loc in (VaeLocator(tiny_model), knn):
+        fa, fb = loc.locate(good), loc.locate(bad)
+        assert fb.valid and (fa.x, fa.y, fa.floor) == (fb.x, fb.y, fb.floor)
+        np.testing.assert_array_equal(fa.cov, fb.cov)
+        assert loc.dropped == {'duplicate bssid': 1, 'rss out of range': 2}
+        none = loc.locate(scan(6.0, ('unknown', -40), ('other', -50), ('more', -60)))
+        assert not none.valid and none.n_known_aps == 0
+
+
+def other_phone(log, gain_db: float, model: str):
+    """The log as another phone would have recorded it: every reading gain_db lower."""
+    scans = [WifiScan(s.stamp, tuple(AccessPoint(a.bssid, a.ssid, a.frequency_mhz,
+                                                 a.rss_dbm - gain_db) for a in s.access_points
+                                     if a.rss_dbm - gain_db >= -99.0)) for s in log.wifi]
+    return dataclasses.replace(log, wifi=scans, phone_model=model)
+
+
+@pytest.fixture(scope='module')
+def two_phones(sim):
+    """The simulated logs, half of the training ones and one test log read by a phone 7 dB
+    weaker, and a tiny VAE with every input and model option trained on them."""
+    train, test, frame = sim
+    mixed = [other_phone(g, 7.0, 'weak') if i % 2 else g for i, g in enumerate(train)]
+    cfg = WifiTrainConfig(**{**TINY, 'labelled_fraction': 0.3}, phone_offset=True,
+                          regressor='latent_neighbours', soft_labels='track')
+    return mixed, [other_phone(test[0], 7.0, 'weak'), test[1]], frame, train_wifi_vae(
+        mixed, frame, cfg, progress=None)
+
+
+def test_phone_offsets_bring_a_weaker_phone_to_the_reference(two_phones):
+    train, test, frame, model = two_phones
+    offsets = model.meta['phone_offsets_db']  # the phone with more labelled scans: 0
+    assert sorted(offsets) == sorted({train[0].phone_model, 'weak'}) and 0.0 in offsets.values()
+    assert offsets['weak'] - offsets[train[0].phone_model] == pytest.approx(7.0, abs=1.0)
+    assert model.meta['training']['n_soft_labels'] > model.meta['training']['n_labelled']
+    assert model.meta['regressor']['kind'] == 'latent_neighbours'
+    errs, covs, floor_ok = scan_errors(VaeLocator(model), test, frame)
+    assert np.median(np.linalg.norm(errs, axis=1)) < 4.0 and floor_ok.mean() > 0.8
+    c1, c2 = coverage(errs, covs)
+    assert abs(c1 - CHI2_2D_1SIGMA) < 0.25 and abs(c2 - CHI2_2D_2SIGMA) < 0.2
+    # The kNN with the same input handling, fitted on the same logs.
+    knn = fit_knn(train, frame, k=3, phone_offset=True, censor_quantile=0.01)
+    errs, _, _ = scan_errors(knn, test, frame)
+    assert np.median(np.linalg.norm(errs, axis=1)) < 4.0
+    again = KnnLocator.from_arrays(*knn.to_arrays())
+    assert again.censor_dbm == knn.censor_dbm and again.offsets is not None
+    for s in test[0].wifi[::10]:
+        fa, fb = knn.locate(s), again.locate(s)
+        assert (fa.x, fa.y, fa.floor) == (fb.x, fb.y, fb.floor) or not fa.valid
+
+
+def test_every_option_survives_save_and_load_and_novelty_keeps_its_job(two_phones):
+    _, test, _, model = two_phones
+    assert_round_trip_gives_identical_fixes(model, test[0].wifi[::5])
+    state, meta = model.model_state()
+    keep = VaeLocator(model, NoveltyConfig(novelty_power=1.0, novelty_reject_ratio=0.0))
+    ratios = [f.novelty for f in map(keep.locate, test[1].wifi) if f.valid]
+    assert np.median(ratios) < 1.5
+    # Every AP at -30 dBm: the offset estimator takes 15 dB of it for a phone's gain (its
+    # clip), and the encoder, trained with random gains and dropped APs, sees less of the
+    # rest than the plain model does: inflated beyond most scans of the walks, not all.
+    odd = scan(9.0, *[(bssid, -30.0) for bssid in model.vocab.bssids])
+    assert keep.locate(odd).novelty > max(1.0, np.percentile(ratios, 90))
+    with pytest.raises(ValueError, match='offset estimator'):
+        load_wifi({k: v for k, v in state.items() if k != 'offset_fingerprints_dbm'}, meta)
+
+
+def test_an_ensemble_averages_its_members_and_round_trips(sim):
+    """Two members, each with its own held-out logs, on the same labelled scans; the fix is
+    the members' mean; save/load gives the same fixes; a member-less meta fails."""
+    train, test, frame = sim
+    cfg = WifiTrainConfig(**{**TINY, 'max_epochs': 30, 'patience': 10}, n_members=2)
+    ens = train_wifi_vae(train, frame, cfg, progress=None)
+    assert isinstance(ens, WifiEnsemble) and len(ens.members) == 2
+    seeds = [m.meta['training']['seed'] for m in ens.members]
+    assert seeds == [0, 1000]
+    assert (ens.members[0].meta['training']['val_logs']
+            != ens.members[1].meta['training']['val_logs'])
+    assert ens.members[0].meta['training']['n_labelled'] > 0
+    loc = VaeLocator(ens)
+    n = 0
+    for s in test[0].wifi[::7]:
+        fix, answers = loc.locate(s), [m.answer(s) for m in loc.members]
+        if None in answers or not fix.valid:
+            continue
+        n += 1
+        ratio = np.mean([a.novelty for a in answers])
+        np.testing.assert_allclose([fix.x, fix.y], np.mean([a.xy for a in answers], axis=0))
+        assert fix.novelty == pytest.approx(ratio)
+        np.testing.assert_allclose(fix.cov, np.mean([a.cov for a in answers], axis=0)
+                                   * max(1.0, ratio) ** 2)
+    assert n > 3
+    assert_round_trip_gives_identical_fixes(ens, test[0].wifi[::5])
+    state, meta = ens.model_state()
+    with pytest.raises(ValueError, match='no members'):
+        load_wifi(state, {**meta, 'members': []})
 
 
 # --- real logs ------------------------------------------------------------------------------

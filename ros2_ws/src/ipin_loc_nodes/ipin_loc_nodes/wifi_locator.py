@@ -4,7 +4,8 @@ Every decoded scan gets an answer stamped with the scan's stamp: its fix on /wif
 scan without a fix (too few known access points), a std_msgs/Header on /wifi/no_fix (counted as
 'invalid fixes' on /diagnostics), so kalman_fusion knows the scan was handled and need not wait for
 it, and no consumer fuses a made-up pose. z is the z of the floor; the z variance carries the floor
-probability (ipin_loc_msgs_py.pose_layout). Malformed scans are dropped and counted.
+probability (ipin_loc_msgs_py.pose_layout). Malformed scans are dropped and counted; so are the
+readings no receiver reports (RSS outside [-120, 0] dBm, a BSSID twice: core.wifi.features).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from std_msgs.msg import Header, String
 from ipin_loc_msgs_py import MessageError, topics
 
 from ipin_loc_nodes import conversions
+from ipin_loc_nodes.core.wifi.features import DROP_REASONS
 from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
@@ -44,6 +46,9 @@ class WifiLocator(Node):
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)
         self.diag.extra['invalid fixes'] = lambda: self.invalid
         self.diag.extra['fixes rejected as novel'] = lambda: self.locator.novelty_rejected
+        for reason in DROP_REASONS:
+            self.diag.extra[f'readings dropped ({reason})'] = (
+                lambda r=reason: self.locator.dropped[r])
         self.pub = guarded_publisher(self, PoseWithCovarianceStamped, topics.WIFI_POSE,
                                      profiles, self.diag, watch=True)
         self.no_fix_pub = guarded_publisher(self, Header, topics.WIFI_NO_FIX, profiles,

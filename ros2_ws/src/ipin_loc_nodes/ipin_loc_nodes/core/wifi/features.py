@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,6 +19,11 @@ from ipin_loc_msgs_py.wifi_scan import WifiScan
 MISSING_DBM = -100.0  # the value of an access point not heard in a scan
 STRONGEST_DBM = -30.0  # top of the normalised range (stronger readings are clipped)
 DEFAULT_MIN_KNOWN_APS = 3
+RSS_RANGE_DBM = (-120.0, 0.0)  # what a receiver can report; a reading outside is dropped
+# Reasons a reading is dropped from a scan (`clean_scan`), as counted on /diagnostics.
+DROP_RSS_OUT_OF_RANGE = 'rss out of range'
+DROP_DUPLICATE_BSSID = 'duplicate bssid'
+DROP_REASONS = (DROP_RSS_OUT_OF_RANGE, DROP_DUPLICATE_BSSID)
 # Fractions of a 2-D Gaussian inside its 1-sigma and 2-sigma ellipses: chi-square(2) cdf at 1, 4.
 CHI2_2D_1SIGMA = 1.0 - math.exp(-0.5)
 CHI2_2D_2SIGMA = 1.0 - math.exp(-2.0)
@@ -86,6 +91,123 @@ class ApVocabulary:
     @classmethod
     def from_dict(cls, d: dict) -> ApVocabulary:
         return cls(tuple(d['bssids']), float(d['missing_dbm']), float(d['strongest_dbm']))
+
+
+def clean_scan(scan: WifiScan, dropped: Counter | None = None) -> WifiScan:
+    """The scan without the readings no receiver reports: RSS outside RSS_RANGE_DBM, and the
+    weaker readings of a BSSID heard twice (the strongest kept). Each dropped reading is
+    counted in `dropped` under its reason (DROP_*); a clean scan is returned as is."""
+    lo, hi = RSS_RANGE_DBM
+    best: dict[str, int] = {}
+    n_range = 0
+    for i, ap in enumerate(scan.access_points):
+        if not lo <= ap.rss_dbm <= hi:
+            n_range += 1
+            continue
+        j = best.get(ap.bssid)
+        if j is None or ap.rss_dbm > scan.access_points[j].rss_dbm:
+            best[ap.bssid] = i
+    n_kept = len(best)
+    if n_kept == len(scan.access_points):
+        return scan
+    if dropped is not None:
+        if n_range:
+            dropped[DROP_RSS_OUT_OF_RANGE] += n_range
+        if len(scan.access_points) - n_range - n_kept:
+            dropped[DROP_DUPLICATE_BSSID] += len(scan.access_points) - n_range - n_kept
+    return replace(scan, access_points=tuple(scan.access_points[i] for i in sorted(best.values())))
+
+
+def heard(dbm: np.ndarray, missing_dbm: float = MISSING_DBM) -> np.ndarray:
+    """Which readings are of an access point heard (above the missing value)."""
+    return np.asarray(dbm) > missing_dbm
+
+
+def shift_heard(dbm: np.ndarray, offset_db: np.ndarray | float,
+                missing_dbm: float = MISSING_DBM) -> np.ndarray:
+    """dBm with `offset_db` (a scalar, or one per row) added to every heard AP, unheard ones
+    left at the missing value: a phone's receiver gain removed."""
+    v = np.asarray(dbm, np.float64)
+    off = np.asarray(offset_db, np.float64)
+    off = off[:, None] if off.ndim == 1 else off
+    return np.where(heard(v, missing_dbm), np.maximum(v + off, missing_dbm), missing_dbm)
+
+
+def mean_common_difference(dbm: np.ndarray, refs: np.ndarray,
+                           missing_dbm: float = MISSING_DBM) -> np.ndarray:
+    """(N, M): for scans (N, D) and reference scans (M, D), the mean over the APs both heard
+    of reference - scan (NaN where they share none)."""
+    q = np.atleast_2d(np.asarray(dbm, np.float64))
+    f = np.atleast_2d(np.asarray(refs, np.float64))
+    hq = heard(q, missing_dbm).astype(np.float64)
+    hf = heard(f, missing_dbm).astype(np.float64)
+    inter = hq @ hf.T
+    diff_sum = hq @ (hf * f).T - (hq * q) @ hf.T
+    return np.where(inter > 0, diff_sum / np.maximum(inter, 1.0), np.nan)
+
+
+def median_offset(diffs: np.ndarray, max_offset_db: float) -> np.ndarray:
+    """(N,) the median over each row of (N, K) mean differences (NaN: no common AP, skipped;
+    0 for a row of none), clipped to +-max_offset_db."""
+    d = np.atleast_2d(diffs)
+    out = np.zeros(len(d))
+    ok = np.isfinite(d).any(axis=1)
+    if ok.any():
+        out[ok] = np.nanmedian(d[ok], axis=1)
+    return np.clip(out, -max_offset_db, max_offset_db)
+
+
+@dataclass(frozen=True)
+class RssOffsetEstimator:
+    """A scan's receiver offset (dB to add to it) against reference fingerprints.
+
+    Phones differ by several dB in what they read from the same AP at the same place (in the
+    IPIN 2023 logs the SM-G930F reads about 7 dB below the SM-A520F). A scan's offset is the
+    median, over the `neighbours` reference scans with the most similar set of heard APs
+    (Jaccard index: the set does not depend on the gain), of the mean difference reference -
+    scan over the APs both heard; clipped to +-max_offset_db. Stateless: one scan at a time.
+    """
+
+    fingerprints_dbm: np.ndarray  # (M, D) reference scans, on the reference gain
+    neighbours: int = 10
+    max_offset_db: float = 15.0
+    missing_dbm: float = MISSING_DBM
+
+    def __post_init__(self) -> None:
+        fp = np.asarray(self.fingerprints_dbm, np.float64)
+        if fp.ndim != 2 or len(fp) == 0:
+            raise ValueError(f'RssOffsetEstimator: need (M, D) fingerprints, got {fp.shape}')
+        if self.neighbours < 1:
+            raise ValueError(f'RssOffsetEstimator: neighbours must be >= 1, got '
+                             f'{self.neighbours}')
+        object.__setattr__(self, 'fingerprints_dbm', fp)
+
+    def offsets(self, dbm: np.ndarray) -> np.ndarray:
+        """(N,) offsets in dB of the scans (N, D) (0 for a scan sharing no AP)."""
+        q = np.atleast_2d(np.asarray(dbm, np.float64))
+        hq = heard(q, self.missing_dbm).astype(np.float64)
+        hf = heard(self.fingerprints_dbm, self.missing_dbm).astype(np.float64)
+        inter = hq @ hf.T  # (N, M) APs heard by both
+        union = hq.sum(1)[:, None] + hf.sum(1)[None, :] - inter
+        jac = inter / np.maximum(union, 1.0)
+        m = min(self.neighbours, jac.shape[1])
+        nn = np.argsort(-jac, axis=1, kind='stable')[:, :m]
+        diff = mean_common_difference(q, self.fingerprints_dbm, self.missing_dbm)
+        return median_offset(np.take_along_axis(diff, nn, axis=1), self.max_offset_db)
+
+    def correct(self, dbm: np.ndarray) -> np.ndarray:
+        """The scans (N, D) on the reference gain."""
+        q = np.atleast_2d(np.asarray(dbm, np.float64))
+        return shift_heard(q, self.offsets(q), self.missing_dbm)
+
+    def meta(self) -> dict:
+        return {'neighbours': self.neighbours, 'max_offset_db': self.max_offset_db,
+                'missing_dbm': self.missing_dbm}
+
+    @classmethod
+    def from_meta(cls, fingerprints_dbm: np.ndarray, meta: dict) -> RssOffsetEstimator:
+        return cls(np.asarray(fingerprints_dbm, np.float64), int(meta['neighbours']),
+                   float(meta['max_offset_db']), float(meta['missing_dbm']))
 
 
 def mahalanobis_sq(errors: np.ndarray, covs: np.ndarray) -> np.ndarray:

@@ -4,11 +4,16 @@ Every labelled training scan is a fingerprint. A fix is the 1/distance-weighted 
 nearest fingerprints (Euclidean distance of dBm vectors, MISSING_DBM for unheard APs), the floor
 the weighted vote, and the covariance the weighted spread of the neighbours, calibrated on
 leave-one-log-out predictions of the training logs (the same calibration as the VAE;
-`offline.wifi_training.fit_knn`).
+`offline.wifi_training.fit_knn`). With an offset estimator (`features.RssOffsetEstimator`), the
+fingerprints are on one reference phone's gain and each scan is brought to it before the
+search; with `censor_dbm`, a missing or weaker reading counts as that level (what receivers
+barely report) instead of MISSING_DBM. Readings no receiver reports are dropped first and
+counted (`features.clean_scan`).
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +22,13 @@ from scipy.spatial.distance import cdist
 from ipin_loc_msgs_py.wifi_scan import WifiScan
 
 from ipin_loc_nodes.core.types import WifiFix
-from ipin_loc_nodes.core.wifi.features import DEFAULT_MIN_KNOWN_APS, ApVocabulary, CovCalibration
+from ipin_loc_nodes.core.wifi.features import (
+    DEFAULT_MIN_KNOWN_APS,
+    ApVocabulary,
+    CovCalibration,
+    RssOffsetEstimator,
+    clean_scan,
+)
 
 DISTANCE_EPS_DB = 1e-3  # keeps the weight of an exact match finite
 
@@ -38,7 +49,9 @@ class KnnLocator:
     def __init__(self, vocab: ApVocabulary, fingerprints_dbm: np.ndarray, xy: np.ndarray,
                  floor: np.ndarray, k: int = 5,
                  calibration: CovCalibration = CovCalibration(),
-                 min_known_aps: int = DEFAULT_MIN_KNOWN_APS) -> None:
+                 min_known_aps: int = DEFAULT_MIN_KNOWN_APS,
+                 offsets: RssOffsetEstimator | None = None,
+                 censor_dbm: float | None = None) -> None:
         if k < 1:
             raise ValueError(f'k must be at least 1, got {k}')
         if len(fingerprints_dbm) == 0:
@@ -51,11 +64,20 @@ class KnnLocator:
         self.k = min(k, len(self.fingerprints))
         self.calibration = calibration
         self.min_known_aps = min_known_aps
+        self.offsets = offsets
+        self.censor_dbm = censor_dbm
+        self._search = (self.fingerprints if censor_dbm is None
+                        else np.maximum(self.fingerprints, censor_dbm))
+        self.dropped: Counter = Counter()  # readings dropped by clean_scan, by reason
 
     def predict_dbm(self, queries_dbm: np.ndarray, exclude: np.ndarray | None = None) -> KnnResult:
         """Batch kNN. exclude (N, M) bool: fingerprints query n may not use (leave-one-out)."""
         q = np.asarray(queries_dbm, np.float64)
-        d = cdist(q, self.fingerprints)
+        if self.offsets is not None:
+            q = self.offsets.correct(q)
+        if self.censor_dbm is not None:
+            q = np.maximum(q, self.censor_dbm)
+        d = cdist(q, self._search)
         if exclude is not None:
             d = np.where(exclude, np.inf, d)
         nn = np.argsort(d, axis=1, kind='stable')[:, :self.k]
@@ -70,6 +92,7 @@ class KnnLocator:
         return KnnResult(mean, floor, raw_cov, probs)
 
     def locate(self, scan: WifiScan) -> WifiFix:
+        scan = clean_scan(scan, self.dropped)
         n_known = self.vocab.known_count(scan)
         if n_known < self.min_known_aps:
             return WifiFix.invalid(scan.stamp, n_known)
@@ -85,10 +108,19 @@ class KnnLocator:
                   'floor': np.asarray(self.floor, np.int64)}
         meta = {'kind': 'knn', 'k': self.k, 'vocab': self.vocab.to_dict(),
                 'calibration': self.calibration.to_dict(), 'min_known_aps': self.min_known_aps}
+        if self.offsets is not None:
+            arrays['offset_fingerprints_dbm'] = self.offsets.fingerprints_dbm
+            meta['offsets'] = self.offsets.meta()
+        if self.censor_dbm is not None:
+            meta['censor_dbm'] = self.censor_dbm
         return arrays, meta
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], meta: dict) -> KnnLocator:
+        """The inverse of `to_arrays` (bundles without an offset estimator: none)."""
+        offsets = (RssOffsetEstimator.from_meta(arrays['offset_fingerprints_dbm'],
+                                                meta['offsets']) if 'offsets' in meta else None)
         return cls(ApVocabulary.from_dict(meta['vocab']), arrays['fingerprints_dbm'],
                    arrays['xy'], arrays['floor'], int(meta['k']),
-                   CovCalibration.from_dict(meta['calibration']), int(meta['min_known_aps']))
+                   CovCalibration.from_dict(meta['calibration']), int(meta['min_known_aps']),
+                   offsets, meta.get('censor_dbm'))
