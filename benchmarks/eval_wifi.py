@@ -43,7 +43,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = Path(os.environ.get('IPIN_DATA', REPO.parent / 'shared' / 'data' / 'ipin2023'))
 VAL_PATTERN = 'repetition03'
 N_BOOT = 1000
-CACHE_VERSION = 2  # bumped when the training code changes what a config trains
+CACHE_VERSION = 3  # bumped when the training code changes what a config trains
 
 
 @dataclass(frozen=True)
@@ -56,10 +56,12 @@ class Variant:
     kind: str
     options: dict = field(default_factory=dict)
     note: str = ''
+    fractions: tuple[float, ...] | None = None  # None: every --labelled fraction
 
 
 # The VAE as it was before issue 18 (every input and model option off).
-BEFORE = dict(phone_offset=False, input_mask=False)
+BEFORE = dict(phone_offset=False, input_mask=False, regressor='head', soft_labels='none',
+              n_members=1)
 VARIANTS = (
     Variant('kNN', 'knn', dict(phone_offset=False), 'k = 5 on dBm, the reference before'),
     Variant('kNN + phone offset', 'knn', dict(phone_offset=True),
@@ -80,11 +82,19 @@ VARIANTS = (
     Variant('VAE + phone offset + latent neighbours + track soft labels', 'vae',
             {**BEFORE, 'phone_offset': True, 'regressor': 'latent_neighbours',
              'soft_labels': 'track'},
-            'the unlabelled scans with their landmark-track position as soft labels'),
+            'the unlabelled scans with their landmark-track position as soft labels',
+            fractions=(0.15,)),
     Variant('VAE + phone offset + latent neighbours + anchor soft labels', 'vae',
             {**BEFORE, 'phone_offset': True, 'regressor': 'latent_neighbours',
              'soft_labels': 'anchors'},
-            'the unlabelled scans with soft labels interpolated between the labelled ones'),
+            'the unlabelled scans with soft labels interpolated between the labelled ones',
+            fractions=(0.15,)),
+    Variant('VAE default', 'vae', {},
+            'WifiTrainConfig() as shipped: phone offset, latent neighbours, track soft labels'),
+    Variant('VAE ensemble of 3 (phone offset, latent neighbours, track soft labels)', 'vae',
+            {**BEFORE, 'phone_offset': True, 'regressor': 'latent_neighbours',
+             'soft_labels': 'track', 'n_members': 3},
+            'three networks, each with its own held-out logs, on the same labelled scans'),
 )
 VARIANT_BY_NAME = {v.name: v for v in VARIANTS}
 
@@ -376,7 +386,9 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for name in names:
         variant = VARIANT_BY_NAME[name]
-        fractions = [None] if variant.kind == 'knn' else args.labelled
+        fractions = ([None] if variant.kind == 'knn' else
+                     [f for f in args.labelled if variant.fractions is None
+                      or f in variant.fractions])
         seeds = [None] if variant.kind == 'knn' else args.seeds
         for frac in fractions:
             runs, system = [], ([] if base is not None else None)

@@ -42,6 +42,8 @@ from ipin_loc_nodes.sim import simulate
 EVAL_SCRIPT = Path(__file__).resolve().parents[2] / 'benchmarks' / 'eval_wifi.py'
 TINY = dict(latent_dim=8, hidden=48, batch_size=32, max_epochs=100, min_epochs=10, patience=30,
             labelled_fraction=0.5, val_fraction=0.25)
+# The VAE of the first bundle format: raw RSS input, the regressor head, no soft labels.
+PLAIN = dict(phone_offset=False, regressor='head', soft_labels='none')
 
 
 def scan(t: float, *aps: tuple[str, float]) -> WifiScan:
@@ -60,7 +62,7 @@ def sim(tmp_path_factory):
 @pytest.fixture(scope='module')
 def tiny_model(sim):
     train, _, frame = sim
-    return train_wifi_vae(train, frame, WifiTrainConfig(**TINY), progress=None)
+    return train_wifi_vae(train, frame, WifiTrainConfig(**TINY, **PLAIN), progress=None)
 
 
 def scan_errors(locator, logs, frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,7 +191,7 @@ def test_vae_training_reduces_loss_and_locates_simulated_scans(tiny_model, sim):
 
 def test_vae_training_is_seeded_and_repeatable(tiny_model, sim):
     train, _, frame = sim
-    again = train_wifi_vae(train, frame, WifiTrainConfig(**TINY), progress=None)
+    again = train_wifi_vae(train, frame, WifiTrainConfig(**TINY, **PLAIN), progress=None)
     a, _ = tiny_model.model_state()
     b, _ = again.model_state()
     assert a.keys() == b.keys()
@@ -324,8 +326,9 @@ def two_phones(sim):
     weaker, and a tiny VAE with every input and model option trained on them."""
     train, test, frame = sim
     mixed = [other_phone(g, 7.0, 'weak') if i % 2 else g for i, g in enumerate(train)]
-    cfg = WifiTrainConfig(**{**TINY, 'labelled_fraction': 0.3}, phone_offset=True,
-                          regressor='latent_neighbours', soft_labels='track')
+    cfg = WifiTrainConfig(**{**TINY, 'labelled_fraction': 0.3})  # the defaults: every option
+    assert (cfg.phone_offset, cfg.regressor, cfg.soft_labels) == (True, 'latent_neighbours',
+                                                                  'track')
     return mixed, [other_phone(test[0], 7.0, 'weak'), test[1]], frame, train_wifi_vae(
         mixed, frame, cfg, progress=None)
 
@@ -372,7 +375,7 @@ def test_an_ensemble_averages_its_members_and_round_trips(sim):
     """Two members, each with its own held-out logs, on the same labelled scans; the fix is
     the members' mean; save/load gives the same fixes; a member-less meta fails."""
     train, test, frame = sim
-    cfg = WifiTrainConfig(**{**TINY, 'max_epochs': 30, 'patience': 10}, n_members=2)
+    cfg = WifiTrainConfig(**{**TINY, 'max_epochs': 30, 'patience': 10}, **PLAIN, n_members=2)
     ens = train_wifi_vae(train, frame, cfg, progress=None)
     assert isinstance(ens, WifiEnsemble) and len(ens.members) == 2
     seeds = [m.meta['training']['seed'] for m in ens.members]
@@ -410,7 +413,9 @@ def test_real_validation_split_vae_and_knn(real_logs_dir):
     train, val = eval_wifi.load_split(real_logs_dir.parent)
     frame = frame_for_logs(train)
     knn = evaluate(fit_knn(train, frame), val, frame)
+    better_knn = evaluate(fit_knn(train, frame, phone_offset=True, censor_quantile=0.01), val,
+                          frame)
     vae = evaluate(VaeLocator(train_wifi_vae(train, frame, progress=None)), val, frame)
-    assert knn['landmarks'].p75 < 15.0 and vae['landmarks'].p75 < 15.0
+    assert vae['landmarks'].p75 < better_knn['landmarks'].p75 < knn['landmarks'].p75 < 15.0
     assert vae['floor_acc'] > 0.9
     assert 0.25 < vae['cov1'] < 0.6 and 0.7 < vae['cov2'] < 0.95

@@ -37,6 +37,11 @@ class TrainConfig:
     pdr_members: int = 1  # deep PDR ensemble: networks averaged (seeds seed + 1000 i)
     labelled_fraction: float = 0.15
     wifi_max_epochs: int = 300
+    wifi_members: int = 1  # the WiFi VAE as an ensemble of this many networks (WifiTrainConfig)
+    # The kNN baseline's input (offline.wifi_training.fit_knn): each phone brought to one gain,
+    # a missing reading counted as the weakest ones (None: as MISSING_DBM).
+    knn_phone_offset: bool = True
+    knn_censor_quantile: float | None = 0.01
     seed: int = 0
     projection_neighbours: int = 3
     projection_spread_m: float = 3.0
@@ -172,10 +177,12 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
         logs, frame, WeinbergPdrConfig(window=window, heading=heading), progress=progress))
     progress(f'[train] WiFi VAE ({config.labelled_fraction:.0%} labelled scans)')
     wifi_cfg = WifiTrainConfig(labelled_fraction=config.labelled_fraction, seed=config.seed,
-                               max_epochs=config.wifi_max_epochs)
+                               max_epochs=config.wifi_max_epochs,
+                               n_members=config.wifi_members)
     wifi = timed('wifi_vae', lambda: train_wifi_vae(logs, frame, wifi_cfg, progress=progress))
     progress('[train] kNN fingerprinting baseline')
-    knn = timed('wifi_knn', lambda: fit_knn(logs, frame))
+    knn = timed('wifi_knn', lambda: fit_knn(logs, frame, phone_offset=config.knn_phone_offset,
+                                            censor_quantile=config.knn_censor_quantile))
 
     lms = [landmarks_of(log, frame) for log in logs]
     positions = training_positions([(lm.xy, lm.floor) for lm in lms], config.path_spacing_m)

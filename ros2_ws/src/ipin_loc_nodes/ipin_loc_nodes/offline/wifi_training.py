@@ -279,16 +279,17 @@ class WifiTrainConfig:
     rss_noise_db: float = 4.0  # std of per-AP noise
     ap_dropout: float = 0.1  # probability of dropping a heard AP
     n_latent_samples: int = 32
+    # The defaults below: the best on the validation split (benchmarks/eval_wifi.py, issue 18).
     # The input (core.wifi.vae.VaeInput): phone_offset brings the training scans to the most
     # common phone's gain (`phone_offsets`) and each scan at run time to it (an offset
     # estimator over the training scans); input_mask adds the heard flags to the input.
-    phone_offset: bool = False
+    phone_offset: bool = True
     input_mask: bool = False
     # The fix: 'head' (the regressor at the latent mean) or 'latent_neighbours' (among the
     # supervised training scans nearest in the latent space, those nearest in RSS:
     # core.wifi.vae.LatentNeighbours, with these settings; censor: the `censor_quantile` of
     # the training readings, what receivers barely report).
-    regressor: str = 'head'
+    regressor: str = 'latent_neighbours'
     neighbours_candidates: int = 20
     neighbours_offset: int = 10
     neighbours_k: int = 5
@@ -298,10 +299,12 @@ class WifiTrainConfig:
     # 'track': its position on the landmark-interpolated track. Sigma of a soft label:
     # soft_speed_sigma (m/s) x the time to the nearest labelled scan (anchors) or landmark
     # (track); its weight soft_sigma0^2 / (soft_sigma0^2 + sigma^2).
-    soft_labels: str = 'none'
+    soft_labels: str = 'track'
     soft_speed_sigma: float = 0.3
     soft_sigma0_m: float = 3.0
-    n_members: int = 1  # an ensemble of networks with their own held-out logs (WifiEnsemble)
+    # An ensemble of networks with their own held-out logs (WifiEnsemble): 3 members gave
+    # 2 % lower landmark p75 at 3 times the training and run-time cost.
+    n_members: int = 1
     min_known_aps: int = DEFAULT_MIN_KNOWN_APS
     min_ap_scans: int = 2  # an AP enters the vocabulary when heard in this many scans
     # Novelty score (core.wifi.novelty): mean latent distance to this many nearest training

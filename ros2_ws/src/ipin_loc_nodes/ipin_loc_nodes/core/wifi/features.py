@@ -149,11 +149,13 @@ def mean_common_difference(dbm: np.ndarray, refs: np.ndarray,
 def median_offset(diffs: np.ndarray, max_offset_db: float) -> np.ndarray:
     """(N,) the median over each row of (N, K) mean differences (NaN: no common AP, skipped;
     0 for a row of none), clipped to +-max_offset_db."""
-    d = np.atleast_2d(diffs)
-    out = np.zeros(len(d))
-    ok = np.isfinite(d).any(axis=1)
-    if ok.any():
-        out[ok] = np.nanmedian(d[ok], axis=1)
+    d = np.sort(np.atleast_2d(np.asarray(diffs, np.float64)), axis=1)  # NaN sort last
+    n = np.isfinite(d).sum(axis=1)
+    rows = np.arange(len(d))
+    lo = np.take_along_axis(d, np.maximum((n - 1) // 2, 0)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(d, np.minimum(n // 2, d.shape[1] - 1)[:, None], axis=1)[:, 0]
+    out = np.where(n > 0, 0.5 * (lo + hi), 0.0)
+    out[rows[n == 0]] = 0.0
     return np.clip(out, -max_offset_db, max_offset_db)
 
 
@@ -172,6 +174,8 @@ class RssOffsetEstimator:
     neighbours: int = 10
     max_offset_db: float = 15.0
     missing_dbm: float = MISSING_DBM
+    _heard: np.ndarray = field(init=False, repr=False, compare=False)
+    _n_heard: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         fp = np.asarray(self.fingerprints_dbm, np.float64)
@@ -181,19 +185,21 @@ class RssOffsetEstimator:
             raise ValueError(f'RssOffsetEstimator: neighbours must be >= 1, got '
                              f'{self.neighbours}')
         object.__setattr__(self, 'fingerprints_dbm', fp)
+        object.__setattr__(self, '_heard', heard(fp, self.missing_dbm).astype(np.float64))
+        object.__setattr__(self, '_n_heard', self._heard.sum(axis=1))
 
     def offsets(self, dbm: np.ndarray) -> np.ndarray:
         """(N,) offsets in dB of the scans (N, D) (0 for a scan sharing no AP)."""
         q = np.atleast_2d(np.asarray(dbm, np.float64))
         hq = heard(q, self.missing_dbm).astype(np.float64)
-        hf = heard(self.fingerprints_dbm, self.missing_dbm).astype(np.float64)
-        inter = hq @ hf.T  # (N, M) APs heard by both
-        union = hq.sum(1)[:, None] + hf.sum(1)[None, :] - inter
+        inter = hq @ self._heard.T  # (N, M) APs heard by both
+        union = hq.sum(1)[:, None] + self._n_heard[None, :] - inter
         jac = inter / np.maximum(union, 1.0)
         m = min(self.neighbours, jac.shape[1])
         nn = np.argsort(-jac, axis=1, kind='stable')[:, :m]
-        diff = mean_common_difference(q, self.fingerprints_dbm, self.missing_dbm)
-        return median_offset(np.take_along_axis(diff, nn, axis=1), self.max_offset_db)
+        diff = np.stack([mean_common_difference(q[i], self.fingerprints_dbm[nn[i]],
+                                                self.missing_dbm)[0] for i in range(len(q))])
+        return median_offset(diff, self.max_offset_db)
 
     def correct(self, dbm: np.ndarray) -> np.ndarray:
         """The scans (N, D) on the reference gain."""

@@ -339,6 +339,8 @@ def predict_scans(net: WifiVae, x: torch.Tensor, eps: torch.Tensor, xy_mean: np.
     from the regressor over latent samples. With them (and the scans' dBm as read): fix,
     covariance and floor from the latent neighbours (the regressor head trained the latent
     space; exclude: LatentNeighbours.predict's)."""
+    if neighbours is not None:
+        eps = eps[:0]  # the neighbours give the covariance: no latent samples needed
     with torch.inference_mode():
         mu, logvar, out, z_xy = net.runtime_forward(x, eps)
         samples = z_xy.double() * xy_scale  # (N, K, 2)
