@@ -169,12 +169,18 @@ def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim
         pub.publish(String(data='{"version": 1, "stamp": 1.0'))  # malformed: dropped
         for scan in scans:
             pub.publish(String(data=scan.to_json()))
+        # Bad readings (a BSSID twice, an RSS no receiver reports): dropped and counted.
+        bad = WifiScan(stamp=scans[-1].stamp + 0.5, access_points=scans[-1].access_points + (
+            scans[-1].access_points[0], AccessPoint('aa:bb:cc:dd:ee:01', 'x', 2437, 40.0)))
+        pub.publish(String(data=bad.to_json()))
         empty = WifiScan(stamp=scans[-1].stamp + 1.0, access_points=(
             AccessPoint('aa:bb:cc:dd:ee:ff', 'unknown', 2437, -50.0),))
         pub.publish(String(data=empty.to_json()))
-        wait_for(lambda: len(fixes) + len(no_fix) == len(scans) + 1, 60, 'an answer per scan')
+        wait_for(lambda: len(fixes) + len(no_fix) == len(scans) + 2, 60, 'an answer per scan')
         wait_for(lambda: harness.diagnostics.get('ipin_loc/wifi_locator', {})
                  .get('dropped scan_malformed') == '1', 10, 'malformed scan counted')
+        wait_for(lambda: harness.diagnostics['ipin_loc/wifi_locator']
+                 .get('readings dropped (duplicate bssid)') == '1', 10, 'bad readings counted')
         diag = harness.diagnostics['ipin_loc/wifi_locator']
         assert proc.poll() is None
     finally:
@@ -184,8 +190,9 @@ def test_wifi_locator_node_fixes_every_scan_near_the_truth(ros_env, harness, sim
     no_fix_stamps = [h.stamp.sec + h.stamp.nanosec * 1e-9 for h in no_fix]
     assert no_fix_stamps[-1] == pytest.approx(empty.stamp, abs=1e-9)
     assert diag['invalid fixes'] == str(len(no_fix))
+    assert diag['readings dropped (rss out of range)'] == '1'
     assert sorted([_stamp(m) for m in fixes] + no_fix_stamps[:-1]) == pytest.approx(
-        [s.stamp for s in scans], abs=1e-9)
+        [s.stamp for s in scans] + [bad.stamp], abs=1e-9)
     assert len(fixes) > 0.8 * len(scans)
     truth, _ = interpolate_constant_speed(landmarks_of(log, Model.load(tiny_bundle).frame),
                                           np.array([_stamp(m) for m in fixes]))
