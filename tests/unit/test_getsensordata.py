@@ -152,7 +152,7 @@ def test_fuzzed_lines_raise_nothing_but_logfile_error(edits):
     except LogfileError as exc:
         assert 'fuzz.txt' in str(exc)
         return
-    data_lines = [ln.strip() for ln in text.splitlines()
+    data_lines = [ln.strip() for ln in text.split('\n')  # lines end at '\n' only
                   if ln.strip() and not ln.strip().startswith('%')]
     assert sum(log.counts.values()) + sum(log.skipped.values()) == len(data_lines)
     for arr in (log.acce, log.gyro, log.magn, log.ahrs, log.pres, log.posi):
@@ -167,7 +167,7 @@ def test_info_command_output(tmp_path):
     bad.write_text('')
     rc = subprocess.run([IPIN_LOC, 'info', str(path), str(bad)], capture_output=True, text=True)
     assert rc.returncode == 1
-    assert f'{bad}: empty logfile' in rc.stderr
+    assert f'ipin-loc info: empty logfile: {bad}' in rc.stderr
     out = rc.stdout
     assert 'samsung SM-G930F (Android 8.0.0)' in out
     assert 'ACCE        2 samples' in out

@@ -12,12 +12,12 @@ subscription is created first, so that a scan is seen before the poses stamped a
 is released every output is out, and /diagnostics says so at once ('end of log' and the published
 count). Like the batch path, the filter is not flushed: the last row is the last grid time the
 PDR reached.
-Replay (parameter `replay`, set by `ipin-loc run`): the wall clock never decides. The fusion
-waits for a slow input however long it takes, on in-band evidence only: the player's marks on
-/stream_marks say how many scans were sent and when the next one is stamped, and each
-stream's end (the player's for /wifi and /pressure, deep_pdr's for /pdr/pose). Once every
-input has ended and every event is applied it ends /fused_pose with its own final mark, at
-once, without waiting for /end_of_log or `lag`.
+With `wait_for_marks` (set by `ipin-loc run` and `ipin-loc evaal`; `replay` is its old name) the
+wall clock never decides. The fusion waits for a slow input however long it takes, on in-band
+evidence only: the player's marks on /stream_marks say how many scans were sent and when the next
+one is stamped, and each stream's end (the player's for /wifi and /pressure, deep_pdr's for
+/pdr/pose). Once every input has ended and every event is applied it ends /fused_pose with its own
+final mark, at once, without waiting for /end_of_log or `lag`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ import math
 
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure
 from std_msgs.msg import Header, String
 
@@ -37,10 +36,12 @@ from ipin_loc_msgs_py.stream_marks import END_NS
 from ipin_loc_nodes import conversions
 from ipin_loc_nodes.core.fusion.config import FusionConfig
 from ipin_loc_nodes.core.fusion.events import EVENT_ORDER
-from ipin_loc_nodes.core.fusion.filter import OutsideModelError, PoseFilter
+from ipin_loc_nodes.core.fusion.filter import PoseFilter
 from ipin_loc_nodes.core.fusion.reorder import SCAN, ReorderBuffer
+from ipin_loc_nodes.core.projection import OutsideModelError
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     StartupError,
     declare,
     declare_config,
@@ -56,27 +57,35 @@ from ipin_loc_nodes.stream_end import StreamEnd
 
 ODOM, WIFI, PRESSURE, END = 'odom', 'wifi', 'pressure', 'end'
 RELEASE_PERIOD_S = 0.05
+LIVE_LAG_S = 2.0  # the `lag` parameter's default
 NON_NEGATIVE = (0.0, math.inf)
 # The ranges of FusionConfig's parameters (its __post_init__ checks the open bounds).
 FUSION_BOUNDS = {name: NON_NEGATIVE for name in (
     'initial_sigma_m', 'process_noise_per_m', 'process_noise_per_s', 'wifi_cov_scale',
     'wifi_min_sigma_m', 'path_sigma_m', 'heading_bias_sigma_deg', 'heading_bias_walk_deg',
-    'pressure_delay_s', 'max_start_distance_m', 'output_period_s', 'max_consecutive_gated')}
+    'pressure_delay_s', 'max_start_distance_m', 'output_period_s', 'max_consecutive_gated',
+    'heading_map_weight', 'path_hold_m', 'path_release_m', 'wifi_coverage_scale')}
 FUSION_BOUNDS['gate_probability'] = (0.0, 1.0)
 
 
-class KalmanFusion(Node):
+class KalmanFusion(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('kalman_fusion', **node_options)
         model = load_model(self)
         profiles = declare_qos(self)
         self.config = declare_config(self, FusionConfig, model.fusion, bounds=FUSION_BOUNDS)
-        lag_s = declare(self, 'lag', 2.0, 'Live only: wall seconds to wait for a slower input '
-                        '(PDR, pressure, a pending WiFi fix) before going on without it.',
-                        bounds=NON_NEGATIVE)
-        replay = declare(self, 'replay', False, 'Replay of a recorded log: wait for every input '
-                         'however slow, on the marks of /stream_marks (in-band), never on the '
-                         'wall clock (lag unused), and end once every input has ended.')
+        wait_for_marks = declare(
+            self, 'wait_for_marks', False, 'Wait for every input however slow, on the marks '
+            'of /stream_marks (in-band), never on the wall clock (no `lag`), and end once every '
+            'input has ended: for a recorded log or an EvaalAPI trial (ipin-loc run and '
+            'ipin-loc evaal set it). false: live, `lag` decides.')
+        wait_for_marks |= declare(self, 'replay', False, 'Old name of wait_for_marks (either '
+                                  'true turns it on).')
+        # Live only: waiting on the marks never goes on without an input, so it has no `lag`.
+        lag_s = LIVE_LAG_S if wait_for_marks else declare(
+            self, 'lag', LIVE_LAG_S, 'Without wait_for_marks (live): wall seconds to wait for a '
+            'slower input (PDR, pressure, a pending WiFi fix) before going on without it.',
+            bounds=NON_NEGATIVE)
         stale_after = declare_stale_after(self)
         max_buffered = declare(self, 'max_buffered_events', 200_000,
                                'Most events the reorder buffer holds (about 4 h of a phone '
@@ -87,6 +96,7 @@ class KalmanFusion(Node):
                                      'Child frame of the map -> odom transform (/map_to_odom).')
         self.frame = model.frame
         self.make_paths = model.path_projector  # the path constraint's paths
+        self.make_paths()  # read now: a damaged file stops the start, not the first pose
         pdr = declare(self, 'pdr', model.default_pdr,
                       "Which PDR feeds /pdr/pose ('deep' or 'weinberg', as deep_pdr's `pdr`): "
                       "picks the heading map; default the model's.")
@@ -100,7 +110,7 @@ class KalmanFusion(Node):
         try:
             self.buffer = ReorderBuffer((*EVENT_ORDER, END),
                                         gating=(ODOM, PRESSURE), wifi_kind=WIFI, lag_s=lag_s,
-                                        max_events=max_buffered, replay=replay)
+                                        max_events=max_buffered, replay=wait_for_marks)
         except ValueError as exc:
             raise StartupError(f'parameter max_buffered_events: {exc}') from None
 
@@ -164,7 +174,12 @@ class KalmanFusion(Node):
             self.diag.error = str(exc)
             self.diag.publish()
             return
-        self.get_logger().info(f'initial pose t={t0:.3f} ({x0:.2f}, {y0:.2f}) floor {floor0}')
+        lat, lon = self.frame.to_wgs84(x0, y0)
+        self.get_logger().info(
+            f'initial pose t={t0:.3f} s: x={x0:.2f} y={y0:.2f} m floor {floor0} in frame '
+            f"'{msg.header.frame_id or self.frame_id}' of the model (datum "
+            f'{self.frame.lat0:.7f}, {self.frame.lon0:.7f}; the pose is at {float(lat):.7f}, '
+            f'{float(lon):.7f})')
         self.diag.error = ''
         self.t0 = t0
         self.filter = pose_filter

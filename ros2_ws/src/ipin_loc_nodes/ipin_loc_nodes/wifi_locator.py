@@ -10,8 +10,9 @@ readings no receiver reports (RSS outside [-120, 0] dBm, a BSSID twice: core.wif
 
 from __future__ import annotations
 
+import math
+
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.node import Node
 from std_msgs.msg import Header, String
 
 from ipin_loc_msgs_py import MessageError, topics
@@ -21,6 +22,7 @@ from ipin_loc_nodes.core.wifi.features import DROP_REASONS
 from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig
 from ipin_loc_nodes.diagnostics import NodeDiagnostics
 from ipin_loc_nodes.node_common import (
+    GuardedNode,
     declare,
     declare_config,
     declare_qos,
@@ -32,7 +34,7 @@ from ipin_loc_nodes.node_common import (
 )
 
 
-class WifiLocator(Node):
+class WifiLocator(GuardedNode):
     def __init__(self, **node_options) -> None:  # options: see runtime.container
         super().__init__('wifi_locator', **node_options)
         model = load_model(self)
@@ -40,7 +42,9 @@ class WifiLocator(Node):
         stale_after = declare_stale_after(self, 30.0, '/wifi')
         self.frame_id = declare(self, 'frame_id', topics.MAP_FRAME, 'Frame of /wifi/pose.')
         self.frame = model.frame
-        self.locator = model.vae_locator(declare_config(self, NoveltyConfig))
+        self.locator = model.vae_locator(declare_config(
+            self, NoveltyConfig, bounds={'novelty_power': (0.0, math.inf),
+                                         'novelty_reject_ratio': (0.0, math.inf)}))
         self.invalid = 0
 
         self.diag = NodeDiagnostics(self, (topics.WIFI,), stale_after)
