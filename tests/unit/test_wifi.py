@@ -8,6 +8,7 @@ import importlib.util
 import io
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -408,6 +409,7 @@ def test_real_validation_split_vae_and_knn(real_logs_dir):
     """Train on rep 01/02 + trials 51, 52, judge on rep03: sane accuracy and calibration."""
     spec = importlib.util.spec_from_file_location('eval_wifi', EVAL_SCRIPT)
     eval_wifi = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = eval_wifi  # its dataclasses look their module up
     spec.loader.exec_module(eval_wifi)
     evaluate = eval_wifi.evaluate
     train, val = eval_wifi.load_split(real_logs_dir.parent)
