@@ -176,8 +176,8 @@ def config_key(variant: Variant, fraction: float | None, seed: int | None) -> st
 
 def trained_locator(variant: Variant, train, frame, fraction: float | None, seed: int | None,
                     cache: Path | None, progress):
-    """(component (state, meta, arrays) for a bundle, the locator, training seconds or 0 when
-    cached)."""
+    """(component (state, meta, arrays) for a bundle, the locator, training seconds (of the
+    cached training when cached))."""
     import torch
 
     from ipin_loc_nodes.core.wifi.knn import KnnLocator
@@ -188,23 +188,27 @@ def trained_locator(variant: Variant, train, frame, fraction: float | None, seed
     path = None if cache is None else cache / f'{variant.kind}_{key}'
     t0 = time.perf_counter()
     if variant.kind == 'knn':
-        if path is not None and (path / 'meta.json').is_file():
+        if path is not None and (path / 'fit.json').is_file():
             meta = json.loads((path / 'meta.json').read_text())
             with np.load(path / 'arrays.npz') as npz:
                 arrays = {k: npz[k] for k in npz.files}
-            return (arrays, meta, True), KnnLocator.from_arrays(arrays, meta), 0.0
+            seconds = json.loads((path / 'fit.json').read_text())['seconds']
+            return (arrays, meta, True), KnnLocator.from_arrays(arrays, meta), seconds
         knn = fit_knn(train, frame, **variant.options)
         arrays, meta = knn.to_arrays()
+        seconds = time.perf_counter() - t0
         if path is not None:
             path.mkdir(parents=True, exist_ok=True)
             np.savez(path / 'arrays.npz', **arrays)
             (path / 'meta.json').write_text(json.dumps(meta))
-        return (arrays, meta, True), knn, time.perf_counter() - t0
+            (path / 'fit.json').write_text(json.dumps({'seconds': seconds}))
+        return (arrays, meta, True), knn, seconds
     if path is not None and (path / 'meta.json').is_file():
         meta = json.loads((path / 'meta.json').read_text())
         state = torch.load(path / 'state.pt', weights_only=True)
         model = load_wifi(state, meta)
-        return (state, meta, False), VaeLocator(model), 0.0
+        return ((state, meta, False), VaeLocator(model),
+                float(meta['validation']['train_seconds']))
     cfg = WifiTrainConfig(**{**variant.options, 'labelled_fraction': fraction, 'seed': seed})
     model = train_wifi_vae(train, frame, cfg, progress=progress)
     state, meta = model.model_state()
@@ -295,21 +299,23 @@ def _ci(t: tuple[float, float, float]) -> str:
 
 
 def table_rows(results: list[dict]) -> list[list[str]]:
+    references = [r['summary']['landmark_p75'][0] for r in results if r['kind'] == 'knn']
     rows = []
     for r in results:
         s = r['summary']
         frac = '100 %' if r['fraction'] is None else f'{100 * r["fraction"]:.0f} %'
+        ratios = ' / '.join(f'{s["landmark_p75"][0] / ref:.2f}' for ref in references)
         rows.append([r['variant'], frac, str(s['n_seeds']), _ci(s['landmark_p75']),
-                     f'{s["landmark_mean"]:.2f}', _ci(s['scan_p75']), f'{s["scan_mean"]:.2f}',
-                     f'{100 * s["floor_acc"]:.1f}',
+                     ratios or '-', f'{s["landmark_mean"]:.2f}', _ci(s['scan_p75']),
+                     f'{s["scan_mean"]:.2f}', f'{100 * s["floor_acc"]:.1f}',
                      f'{100 * s["cov1"]:.0f} / {100 * s["cov2"]:.0f}',
                      _ci(s['final_p75']) if 'final_p75' in s else '-',
                      f'{s["train_s"]:.0f}'])
     return rows
 
 
-COLUMNS = ('WiFi locator', 'labelled', 'seeds', 'landmark p75 (m)', 'landmark mean',
-           'scan-time p75', 'scan-time mean', 'floor %', '1 / 2 sigma %',
+COLUMNS = ('WiFi locator', 'labelled', 'seeds', 'landmark p75 (m)', 'p75 / kNN rows',
+           'landmark mean', 'scan-time p75', 'scan-time mean', 'floor %', '1 / 2 sigma %',
            'full system final p75', 'train s')
 
 
@@ -334,7 +340,8 @@ def format_markdown(results: list[dict], command: str, minutes: float) -> str:
         'Mean over training seeds with a 95 % bootstrap interval over the logs. Landmark: '
         'IPIN metric of the latest fix at each landmark (WiFi alone); scan-time: each fix '
         'against the interpolated truth at its scan; 1 / 2 sigma: scan-time errors inside '
-        'the reported ellipses (targets 39 / 86 %); full system: final p75 with that locator '
+        'the reported ellipses (targets 39 / 86 %); p75 / kNN rows: the landmark p75 over '
+        'that of each kNN row, in table order; full system: final p75 with that locator '
         "feeding the filter (the base bundle's default PDR). "
         f'Command: `{command}` ({minutes:.1f} min) on {machine}, '
         f'{time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.', '',
