@@ -1,8 +1,9 @@
 """A busy graph stopped, several ways, logs no FATAL, traceback or 'context is invalid' in any
 node (issue 19: at the end of a run at --max, kalman_fusion logged `[FATAL] Exception in
 'timers' callback` from `release` while its context shut down, then "publisher's context is
-invalid"): SIGINT to five processes in the middle of a replay at --max, SIGTERM to the single
-process, and the end of an `ipin-loc run`."""
+invalid"): SIGINT to five processes in the middle of a fast replay (50x: more messages than the
+nodes handle, as at --max, which now plays the test walk in 2 s), SIGTERM to the single process,
+and the end of an `ipin-loc run`."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import time
 
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from ros_harness import Harness, Lines
+from ros_harness import Harness, Lines, wait_for
 
 from ipin_loc_msgs_py import qos, topics
 
@@ -48,15 +49,16 @@ def test_stopping_a_busy_graph_is_quiet(single, sig, mcap, tiny_bundle, ros_env)
     played: list = []
     try:
         harness.watch_diagnostics()
-        harness.collect(PoseWithCovarianceStamped, topics.PROJECTED_POSE)  # its reader
+        poses = harness.collect(PoseWithCovarianceStamped, topics.PROJECTED_POSE)  # its reader
         graph.start()
         harness.wait_ready(topics.NODE_OUTPUT, timeout=180)
-        options = PlayOptions(max_speed=True, wait_for_subscribers=(topics.IMU,),
+        options = PlayOptions(rate=50.0, wait_for_subscribers=(topics.IMU,),
                               wait_timeout=30.0, ack_timeout=2.0)
         player = threading.Thread(target=lambda: played.append(
             play(mcap, options, stop=stop)), daemon=True)
         player.start()
-        time.sleep(2.0)  # in the middle of the replay: every node busy
+        wait_for(lambda: len(poses) >= 5, timeout=60.0, what='the first final poses')
+        time.sleep(0.5)  # in the middle of the replay (4 s of it): every node busy
         assert graph.dead() == {} and player.is_alive()
         for proc in graph.nodes.values():
             proc.signal(sig)

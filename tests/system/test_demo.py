@@ -85,7 +85,7 @@ def test_ablation_rows_are_what_run_and_eval_give(sim_dir, tmp_path, capsys):
     table = (out / 'ablation.md').read_text()
     from ipin_loc_nodes.offline.ablation import VARIANTS
 
-    assert len(rows) == 15 + 2 * len(VARIANTS)  # every stage and setting, two rows a variant
+    assert len(rows) == 20 + 2 * len(VARIANTS)  # every stage and setting, two rows a variant
     assert {r['group'] for r in rows} == {'classic', 'deep', 'mixed', 'variant'}
     log = sim_dir / 'sim_test_01.txt'
     n_scored = len(parse_logfile(log).posi) - 1

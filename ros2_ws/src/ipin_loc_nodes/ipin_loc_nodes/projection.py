@@ -58,7 +58,8 @@ class Projection(GuardedNode):
         self.fix_pub = guarded_publisher(self, NavSatFix, topics.PROJECTED_FIX, profiles,
                                          self.diag)
         self.path_pub = guarded_publisher(self, Path, topics.PROJECTED_PATH, profiles, self.diag)
-        self.end = StreamEnd(self, self.diag, (topics.FUSED_POSE,), (topics.PROJECTED_POSE,))
+        self.end = StreamEnd(self, self.diag, (topics.FUSED_POSE,), (topics.PROJECTED_POSE,),
+                             on_progress=self.on_stream_progress)
         self.create_subscription(PoseWithCovarianceStamped, relative(topics.FUSED_POSE),
                                  self.end.counting(topics.FUSED_POSE, self.on_fused),
                                  profiles.stream)
@@ -77,6 +78,12 @@ class Projection(GuardedNode):
         self.fix_pub.publish(conversions.navsat_fix_to_msg(projected, self.frame_id, self.frame))
         self.track.append(projected)
         self.track_changed = True
+
+    def on_stream_progress(self) -> None:
+        """The end of the input publishes the whole track at once: a replay at --max can end
+        before the first tick of the path timer."""
+        if not self.end.finished and self.end.progress.all_ended():
+            self.publish_path()
 
     def publish_path(self) -> None:
         if self.track_changed:
