@@ -1,7 +1,8 @@
 """The numpy twins of the networks (core.nn_infer) equal torch within 1e-6 on every window:
 each layer, every architecture `core.pdr.models.build_model` and `build_segment_model` make
-(random weights, synthetic and real windows), the predictor end to end; a twin that misses a
-layer fails at load."""
+(random weights, synthetic and real windows), the predictor end to end, and the WiFi VAE's
+run-time forward (random weights, every scan of a real log); a twin that misses a layer
+fails at load."""
 
 from __future__ import annotations
 
@@ -24,6 +25,9 @@ from ipin_loc_nodes.core.pdr.predictor import (
     model_input,
     numpy_input,
 )
+from ipin_loc_nodes.core.wifi.features import ApVocabulary
+from ipin_loc_nodes.core.wifi.vae import LOGVAR_RANGE, VaeInput, fixed_latent_samples
+from ipin_loc_nodes.core.wifi.vae_net import WifiVae
 from ipin_loc_nodes.core.windows import WindowConfig, windows_from_streams
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.sensor_streams import imu_stream, mag_stream
@@ -266,3 +270,93 @@ def test_predictor_equals_its_torch_computation(arch, kind):
         assert abs(step.walking_prob - p_walk) <= TOL
         assert abs(step.dx - (c * fwd - s * left)) <= TOL
         assert abs(step.dy - (s * fwd + c * left)) <= TOL
+
+
+# --- the WiFi VAE ----------------------------------------------------------------------------
+
+def _wifi_vae(n_aps: int, n_inputs: int, seed: int, n_floors: int = 3, latent: int = 16,
+              hidden: int = 256) -> WifiVae:
+    torch.manual_seed(seed)
+    net = WifiVae(n_aps, n_floors, latent, hidden, n_inputs).eval()
+    with torch.no_grad():  # wider than the default init: log-variances reach their clamp
+        net.encoder[4].weight.mul_(4.0)
+    return net
+
+
+def _wifi_twin(net: WifiVae) -> nn_infer.WifiVaeNet:
+    enc, reg, dec = net.encoder, net.regressor, net.decoder
+    return nn_infer.wifi_vae_net(
+        _numpy_state(net), n_inputs=enc[0].in_features, hidden=enc[0].out_features,
+        latent_dim=reg[0].in_features, n_outputs=reg[4].out_features,
+        n_aps=dec[4].out_features, logvar_range=LOGVAR_RANGE)
+
+
+def _assert_wifi_equal(net: WifiVae, twin: nn_infer.WifiVaeNet, x: np.ndarray,
+                       eps: np.ndarray) -> float:
+    """The run-time forward of torch and of the twin (mu, logvar, regressor at mu, its x, y at
+    the samples); the largest difference."""
+    with torch.inference_mode():
+        ref = net.runtime_forward(torch.from_numpy(x), torch.from_numpy(eps))
+    got = twin(x, eps)
+    worst = 0.0
+    for r, g in zip(ref, got, strict=True):
+        assert g.shape == tuple(r.shape)
+        worst = max(worst, float(np.max(np.abs(g - r.double().numpy()), initial=0.0)))
+    assert worst <= TOL
+    return worst
+
+
+def _rss_rows(rng: np.random.Generator, n: int, n_aps: int, mask: bool) -> np.ndarray:
+    """Normalised RSS rows as VaeInput makes them: most APs unheard (0), the rest in (0, 1]."""
+    rss = np.where(rng.random((n, n_aps)) < 0.3, rng.uniform(0.01, 1.0, (n, n_aps)), 0.0)
+    return VaeInput(ApVocabulary(tuple(f'ap{i}' for i in range(n_aps))),
+                    mask=mask).from_normalised(rss)
+
+
+@pytest.mark.parametrize('mask', [False, True])
+@pytest.mark.parametrize('seed', [0, 1])
+def test_wifi_vae_twin_equals_torch_on_random_weights(mask, seed):
+    n_aps = 40
+    net = _wifi_vae(n_aps, 2 * n_aps if mask else n_aps, seed, hidden=64, latent=8)
+    twin = _wifi_twin(net)
+    rng = np.random.default_rng(seed)
+    x = _rss_rows(rng, 12, n_aps, mask)
+    eps = fixed_latent_samples(32, 8)
+    _assert_wifi_equal(net, twin, x, eps)  # a batch
+    for row in x[:4]:  # one scan at a time, as the locator runs it, with and without samples
+        _assert_wifi_equal(net, twin, row[None], eps)
+        _assert_wifi_equal(net, twin, row[None], eps[:0])
+    with torch.inference_mode():
+        decoded = net.decoder(torch.from_numpy(eps)).double().numpy()
+    assert np.max(np.abs(twin.decoder(eps.astype(np.float64)) - decoded)) <= TOL
+
+
+def test_wifi_vae_twin_equals_torch_on_every_real_scan(real_logs_dir):
+    """Every scan of a validation log, as the encoder sees it (its own vocabulary), through a
+    network of the bundles' size (256 hidden, 16 latent), with the 32 fixed latent samples."""
+    log = parse_logfile(sorted(real_logs_dir.glob('*repetition03.txt'))[0])
+    vocab = ApVocabulary.from_scans(log.wifi)
+    net_input = VaeInput(vocab)
+    net = _wifi_vae(len(vocab), net_input.width, 7)
+    twin = _wifi_twin(net)
+    eps = fixed_latent_samples(32, 16)
+    worst = max(_assert_wifi_equal(net, twin, net_input.features(vocab.vector(s)), eps)
+                for s in log.wifi)
+    assert len(log.wifi) > 50, f'{len(log.wifi)} scans, worst |numpy - torch| {worst:.2e}'
+
+
+def test_a_changed_wifi_vae_fails_at_load():
+    net = _wifi_vae(10, 10, 0, hidden=32, latent=4)
+    state = _numpy_state(net)
+    want = dict(n_inputs=10, hidden=32, latent_dim=4, n_outputs=5, n_aps=10,
+                logvar_range=LOGVAR_RANGE)
+    nn_infer.wifi_vae_net(state, **want)
+    with pytest.raises(ValueError, match=r"\['extra.weight'\] are not used by its numpy twin"):
+        nn_infer.wifi_vae_net({**state, 'extra.weight': np.zeros((2, 2))}, **want)
+    with pytest.raises(ValueError, match="weights lack 'decoder.4.bias'"):
+        nn_infer.wifi_vae_net({k: v for k, v in state.items() if k != 'decoder.4.bias'},
+                              **want)
+    with pytest.raises(ValueError, match='WiFi VAE: weights of 4 latent, the meta says 6'):
+        nn_infer.wifi_vae_net(state, **{**want, 'latent_dim': 6})
+    with pytest.raises(ValueError, match='WiFi VAE: .*mismatch'):  # inputs that do not chain
+        nn_infer.wifi_vae_net(state, **{**want, 'n_inputs': 20})

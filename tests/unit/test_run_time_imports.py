@@ -48,3 +48,14 @@ def test_a_bundle_carries_the_deep_pdr_weights_for_numpy(tiny_bundle):
     manifest = json.loads((Path(tiny_bundle) / 'manifest.json').read_text())
     assert manifest['components']['pdr']['arrays'] == 'pdr.npz'
     assert (Path(tiny_bundle) / 'pdr.npz').is_file()
+
+
+def test_the_wifi_vae_locates_without_torch(tiny_bundle):
+    """The WiFi locator's VAE runs as its numpy twin from the bundle's wifi.npz."""
+    loaded = _loaded('from ipin_loc_nodes.data.model import Model\n'
+                     f'model = Model.load({str(tiny_bundle)!r})\n'
+                     'loc = model.vae_locator()\n'
+                     'import ipin_loc_nodes.wifi_locator')
+    assert 'torch' not in loaded
+    manifest = json.loads((Path(tiny_bundle) / 'manifest.json').read_text())
+    assert manifest['components']['wifi']['arrays'] == 'wifi.npz'

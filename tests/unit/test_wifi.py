@@ -28,7 +28,13 @@ from ipin_loc_nodes.core.wifi.features import (
 )
 from ipin_loc_nodes.core.wifi.knn import KnnLocator
 from ipin_loc_nodes.core.wifi.novelty import LATENTS_KEY, NoveltyConfig
-from ipin_loc_nodes.core.wifi.vae import VaeLocator, WifiEnsemble, load_wifi
+from ipin_loc_nodes.core.wifi.vae import (
+    LATENT_SAMPLES_KEY,
+    VaeLocator,
+    WifiEnsemble,
+    load_wifi,
+)
+from ipin_loc_nodes.core.wifi.vae_net import predict_scans, torch_net
 from ipin_loc_nodes.data.getsensordata import parse_logfile
 from ipin_loc_nodes.data.landmarks import frame_for_logs, interpolate_constant_speed, landmarks_of
 from ipin_loc_nodes.offline.wifi_training import (
@@ -196,7 +202,7 @@ def test_vae_training_is_seeded_and_repeatable(tiny_model, sim):
     a, _ = tiny_model.model_state()
     b, _ = again.model_state()
     assert a.keys() == b.keys()
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
     assert again.meta['calibration'] == tiny_model.meta['calibration']
 
 
@@ -214,17 +220,24 @@ def test_invalid_scans_give_invalid_fixes(tiny_model):
 
 
 def assert_round_trip_gives_identical_fixes(model, scans) -> None:
-    """The model through torch.save / JSON and back locates every scan bit for bit alike."""
+    """The model through a bundle's files (the .npz the run time reads, and the .pt through
+    torch) and JSON and back locates every scan bit for bit alike."""
     state, meta = model.model_state()
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    buf.seek(0)
-    loaded = load_wifi(torch.load(buf, weights_only=True), json.loads(json.dumps(meta)))
-    a, b = VaeLocator(model), VaeLocator(loaded)
-    for s in scans:
-        fa, fb = a.locate(s), b.locate(s)
-        assert (fa.x, fa.y, fa.floor, fa.valid) == (fb.x, fb.y, fb.floor, fb.valid) or not fa.valid
-        np.testing.assert_array_equal(fa.cov, fb.cov)
+    npz, pt = io.BytesIO(), io.BytesIO()
+    np.savez(npz, **state)
+    torch.save({k: torch.from_numpy(v) for k, v in state.items()}, pt)
+    npz.seek(0)
+    pt.seek(0)
+    with np.load(npz, allow_pickle=False) as f:
+        from_npz = {k: f[k] for k in f.files}
+    a = VaeLocator(model)
+    for loaded in (from_npz, torch.load(pt, weights_only=True)):
+        b = VaeLocator(load_wifi(loaded, json.loads(json.dumps(meta))))
+        for s in scans:
+            fa, fb = a.locate(s), b.locate(s)
+            assert ((fa.x, fa.y, fa.floor, fa.valid) == (fb.x, fb.y, fb.floor, fb.valid)
+                    or not fa.valid)
+            np.testing.assert_array_equal(fa.cov, fb.cov)
 
 
 def test_save_load_round_trip_gives_identical_fixes(tiny_model, sim):
@@ -280,9 +293,11 @@ def test_config_rejects_bad_values():
 
 
 def test_a_bundle_of_the_first_format_loads_and_locates_as_before(tiny_model, sim):
-    """Bundles written before the input options (format 1: raw RSS, the regressor head)."""
+    """Bundles written before the input options (format 1: raw RSS, the regressor head) and
+    before the latent samples were stored (read through torch: they are drawn again)."""
     _, test, _ = sim
     state, meta = tiny_model.model_state()
+    state = {k: torch.from_numpy(v) for k, v in state.items() if k != LATENT_SAMPLES_KEY}
     assert meta['input'] == {'mask': False, 'offsets': None}
     assert meta['regressor'] == {'kind': 'head'}
     old = {k: v for k, v in meta.items() if k not in ('input', 'regressor', 'phone_offsets_db')}
@@ -292,6 +307,42 @@ def test_a_bundle_of_the_first_format_loads_and_locates_as_before(tiny_model, si
     for s in test[0].wifi[:30]:
         fa, fb = a.locate(s), b.locate(s)
         assert (fa.x, fa.y, fa.valid) == (fb.x, fb.y, fb.valid) or not fa.valid
+
+
+def assert_fixes_equal_the_torch_path(model, scans) -> int:
+    """Each member's fix, covariance and floor probabilities from the numpy twin equal those
+    of the torch network (as MemberLocator computed them before the twin) on every scan. The
+    head's fix is the regressor's output times xy_scale: equal within 1e-6 of its output
+    (torch's float32 rounding); the latent neighbours' within 1e-6 m. Returns the scans
+    compared."""
+    loc = VaeLocator(model)
+    members = model.members if isinstance(model, WifiEnsemble) else [model]
+    n = 0
+    for member, m in zip(loc.members, members, strict=True):
+        net = torch_net(m)
+        tol_m = 1e-6 * (m.meta['xy_scale'] if member.neighbours is None else 1.0)
+        for s in scans:
+            fix = member.answer(s)
+            if fix is None:
+                continue
+            dbm = member.vocab.vector(s)
+            p = predict_scans(net, torch.from_numpy(member.input.features(dbm)),
+                              torch.from_numpy(m.latent_samples), member.xy_mean,
+                              member.xy_scale, member.neighbours, dbm[None])
+            assert np.max(np.abs(fix.xy - p.xy[0])) <= tol_m
+            np.testing.assert_allclose(fix.cov, member.calibration.apply(p.raw_cov[0]),
+                                       rtol=1e-4)
+            np.testing.assert_allclose(list(fix.floor_prob.values()), p.floor_prob[0],
+                                       atol=1e-6)
+            n += 1
+    return n
+
+
+def test_the_numpy_twin_locates_as_the_torch_network(tiny_model, two_phones, sim):
+    _, test, _ = sim
+    assert assert_fixes_equal_the_torch_path(tiny_model, test[0].wifi) > 30  # the head
+    _, phones_test, _, model = two_phones  # phone offsets and the latent neighbours
+    assert assert_fixes_equal_the_torch_path(model, phones_test[0].wifi) > 30
 
 
 def test_locators_drop_and_count_bad_readings(tiny_model, sim):
@@ -397,6 +448,7 @@ def test_an_ensemble_averages_its_members_and_round_trips(sim):
         np.testing.assert_allclose(fix.cov, np.mean([a.cov for a in answers], axis=0)
                                    * max(1.0, ratio) ** 2)
     assert n > 3
+    assert assert_fixes_equal_the_torch_path(ens, test[0].wifi[::7]) > 3
     assert_round_trip_gives_identical_fixes(ens, test[0].wifi[::5])
     state, meta = ens.model_state()
     with pytest.raises(ValueError, match='no members'):

@@ -6,12 +6,14 @@ it). Training keeps torch (core.pdr.models, core.wifi.vae); each torch network h
 twin here, built layer by layer from the same state dict (numpy arrays, the bundle's .npz),
 every layer a torch module of the same name: Linear, Conv1d / Conv2d, MaxPool1d / MaxPool2d,
 LSTM (bidirectional too), ReLU, ELU, Tanh, Flatten (Dropout is the identity at inference).
+The twins: the deep PDR's networks (`pdr_net`, `segment_pdr_net`) and the WiFi VAE
+(`wifi_vae_net`).
 
 A twin reads every tensor of its state dict, with its shape checked on a first forward pass,
 so weights of a changed architecture fail at load with the names the twin did not use. The
 twins equal torch within 1e-6 on every window (tests/unit/test_nn_infer.py, over every
-architecture `core.pdr.models.build_model` and `build_segment_model` make, real windows and
-random weights). They
+architecture `core.pdr.models.build_model` and `build_segment_model` make, and the WiFi VAE,
+on real windows and scans and random weights). They
 compute in float64 from the float32 weights and inputs, so their own rounding is far below
 torch's float32 rounding.
 """
@@ -31,7 +33,7 @@ class StateDict:
     them the twin has taken: `check_all_used` names the rest."""
 
     def __init__(self, state: Mapping[str, object]) -> None:
-        self.arrays = {k: _numpy(v) for k, v in state.items()}
+        self.arrays = {k: to_numpy(v) for k, v in state.items()}
         self.used: set[str] = set()
 
     def take(self, name: str) -> np.ndarray:
@@ -52,8 +54,10 @@ class StateDict:
                              '(core.nn_infer): the network changed, add the layers there')
 
 
-def _numpy(value) -> np.ndarray:
-    if hasattr(value, 'detach'):  # a torch tensor (a bundle read through torch)
+def to_numpy(value) -> np.ndarray:
+    """An array or a torch tensor (a bundle read through torch) as a numpy array, without
+    importing torch."""
+    if hasattr(value, 'detach'):
         value = value.detach().cpu().numpy()
     return np.asarray(value)
 
@@ -321,3 +325,55 @@ def recurrence_plots(x: np.ndarray, eps: float) -> np.ndarray:
     core.pdr.predictor.model_input computes them for torch (float32 differences)."""
     x = np.asarray(x, np.float32)
     return (np.abs(x[..., :, None] - x[..., None, :]) <= eps).astype(np.float32)
+
+
+class WifiVaeNet:
+    """Numpy twin of core.wifi.vae_net.WifiVae: encoder, decoder and regressor, each Linear,
+    ELU, Linear, ELU, Linear. __call__(x, eps) is `WifiVae.runtime_forward`: for inputs x
+    (N, n_inputs) and fixed standard-normal latent samples eps (K, L), the latent means and
+    log-variances (N, L) each (clamped to `logvar_range`), the regressor at the means
+    (N, 2 + n_floors) and its first two outputs at the K samples mu + exp(logvar / 2) eps
+    (N, K, 2). The decoder is not used at run time: its twin checks its weights at load."""
+
+    LAYERS = ('linear', 'elu', 'linear', 'elu', 'linear')
+
+    def __init__(self, state: StateDict, logvar_range: tuple[float, float]) -> None:
+        self.encoder, self.decoder, self.regressor = (
+            Sequential(state, name, self.LAYERS) for name in ('encoder', 'decoder', 'regressor'))
+        state.check_all_used()
+        self.logvar_range = (float(logvar_range[0]), float(logvar_range[1]))
+
+    def encode(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h = self.encoder(np.asarray(x, DTYPE))
+        mu, logvar = np.split(h, 2, axis=-1)
+        return mu, np.clip(logvar, *self.logvar_range)
+
+    def __call__(self, x: np.ndarray, eps: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        mu, logvar = self.encode(x)
+        out = self.regressor(mu)
+        z = mu[:, None] + np.exp(0.5 * logvar)[:, None] * np.asarray(eps, DTYPE)[None]
+        return mu, logvar, out, self.regressor(z)[..., :2]
+
+
+def wifi_vae_net(state: Mapping[str, object], *, n_inputs: int, hidden: int, latent_dim: int,
+                 n_outputs: int, n_aps: int, logvar_range: tuple[float, float]) -> WifiVaeNet:
+    """The numpy twin of core.wifi.vae_net.WifiVae with these weights, checked against the
+    network the meta describes (input width, hidden width, latent size, regressor outputs,
+    APs reconstructed): ValueError naming what does not fit."""
+    what = 'WiFi VAE'
+    try:
+        net = WifiVaeNet(StateDict(state), logvar_range)
+        mu, _ = net.encode(np.zeros((1, n_inputs), DTYPE))
+        out = net.regressor(mu)
+        got = {'hidden': net.encoder.layers[0].bias.shape[0], 'latent': mu.shape[1],
+               'outputs': out.shape[1], 'reconstructed APs': net.decoder(mu).shape[1]}
+    except ValueError as exc:  # a missing or unused tensor, shapes that do not chain
+        raise ValueError(f'{what}: {exc}') from None
+    want = {'hidden': hidden, 'latent': latent_dim, 'outputs': n_outputs,
+            'reconstructed APs': n_aps}
+    bad = [k for k in want if got[k] != want[k]]
+    if bad:
+        raise ValueError(f'{what}: weights of {", ".join(f"{got[k]} {k}" for k in bad)}, '
+                         f'the meta says {", ".join(str(want[k]) for k in bad)}')
+    return net

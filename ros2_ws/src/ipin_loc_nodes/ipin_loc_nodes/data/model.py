@@ -136,14 +136,14 @@ class Model:
                            lambda comp: WeinbergPdrConfig.from_dict(comp.meta['config']))
 
     def vae_locator(self, novelty: NoveltyConfig | None = None):
-        """The VAE locator; `novelty` sets how the scan novelty score (when the bundle has
-        one) inflates or rejects fixes (default NoveltyConfig())."""
+        """The VAE locator, its network run in numpy (core.nn_infer) from the bundle's .npz
+        (a bundle before it: its .pt, read through torch); `novelty` sets how the scan
+        novelty score (when the bundle has one) inflates or rejects fixes (default
+        NoveltyConfig())."""
         from ipin_loc_nodes.core.wifi.novelty import NoveltyConfig  # on purpose (scipy)
-        from ipin_loc_nodes.core.wifi.vae import VaeLocator, load_wifi  # on purpose (torch)
+        from ipin_loc_nodes.core.wifi.vae import VaeLocator, load_wifi  # on purpose (scipy)
 
         novelty = NoveltyConfig() if novelty is None else novelty
-
-        single_thread_inference()
         return self._build('wifi', lambda comp: VaeLocator(load_wifi(comp.state, comp.meta),
                                                            novelty))
 
@@ -179,11 +179,3 @@ def fusion_config(d: dict) -> FusionConfig:
     if 'floor_z' in floor:
         floor['floor_z'] = {int(k): float(v) for k, v in floor['floor_z'].items()}
     return FusionConfig(**d, floor=FloorConfig(**floor))
-
-
-def single_thread_inference() -> None:
-    """One small forward pass at a time runs fastest on one thread, and the node processes
-    and the batch path then compute with the same kernels, so they agree bit for bit."""
-    import torch  # deferred on purpose, like the networks above
-
-    torch.set_num_threads(1)

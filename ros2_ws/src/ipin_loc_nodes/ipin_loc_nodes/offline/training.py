@@ -203,7 +203,7 @@ def train_bundle(logs: list[SensorLog], out_dir: str | Path, config: TrainConfig
         'pdr': Component(*pdr.model_state(), arrays=True),  # run time reads the .npz
         'classic_pdr': Component({}, {'kind': 'classic_pdr', 'config': classic.to_dict()},
                                  arrays=True),
-        'wifi': Component(*wifi.model_state()),
+        'wifi': Component(*wifi.model_state(), arrays=True),  # run time reads the .npz
         'knn': Component(knn_arrays, knn_meta, arrays=True),
         'paths': Component(projector.to_arrays(),
                            {'kind': 'paths', 'config': projector.config_dict()}, arrays=True),

@@ -35,15 +35,14 @@ from ipin_loc_nodes.core.wifi.novelty import NoveltyScorer
 from ipin_loc_nodes.core.wifi.vae import (
     ENSEMBLE_FORMAT,
     META_FORMAT,
-    SAMPLE_SEED,
     LatentNeighbours,
     ScanPredictions,
     VaeInput,
     WifiEnsemble,
     WifiModel,
-    WifiVae,
-    predict_scans,
+    fixed_latent_samples,
 )
+from ipin_loc_nodes.core.wifi.vae_net import WifiVae, predict_scans, weights_of
 from ipin_loc_nodes.data.getsensordata import SensorLog
 from ipin_loc_nodes.data.landmarks import interpolate_constant_speed, landmarks_of
 from ipin_loc_nodes.offline.metrics import FLOOR_PENALTY_M
@@ -494,8 +493,7 @@ def _train_member(logs: Sequence[SensorLog], frame: LocalFrame, table: ScanTable
 
     net = WifiVae(len(vocab), len(floors), cfg.latent_dim, cfg.hidden, net_input.width)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    eps_val = torch.randn(cfg.n_latent_samples, cfg.latent_dim,
-                          generator=torch.Generator().manual_seed(SAMPLE_SEED))
+    eps_val = torch.from_numpy(fixed_latent_samples(cfg.n_latent_samples, cfg.latent_dim))
     best = (math.inf, 0, copy.deepcopy(net.state_dict()))
     history: list[dict] = []
     n_batches = max(1, math.ceil(len(rss_all) / cfg.batch_size))
@@ -582,8 +580,9 @@ def _train_member(logs: Sequence[SensorLog], frame: LocalFrame, table: ScanTable
                      'val_logs': [logs[i].path for i in np.flatnonzero(val_logs)],
                      'history': history},
     }
-    return WifiModel(net, meta, train_latents,
-                     None if offsets is None else offsets.fingerprints_dbm, neighbours)
+    return WifiModel(weights_of(net), meta, train_latents,
+                     None if offsets is None else offsets.fingerprints_dbm, neighbours,
+                     eps_val.numpy())
 
 
 def fit_knn(logs: Sequence[SensorLog], frame: LocalFrame, k: int = 5,

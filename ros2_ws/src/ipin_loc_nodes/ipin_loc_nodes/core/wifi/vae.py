@@ -6,8 +6,9 @@ reconstructs the normalised RSS from it (trained on every training scan, labelle
 the regressor maps the latent to (x, y) and floor logits (trained on the labelled fraction
 only). The per-fix covariance is the spread of the regressor over fixed latent samples,
 calibrated on held-out training logs so the 1- and 2-sigma ellipses hold 39.3 % and 86.5 % of
-the errors. The network's whole run-time computation is `WifiVae.runtime_forward`. Training
-lives in `offline.wifi_training`.
+the errors. The network's whole run-time computation is `WifiVae.runtime_forward`
+(core.wifi.vae_net, torch, for training: `offline.wifi_training`); the run time (this module)
+computes it with the numpy twin `core.nn_infer.WifiVaeNet` and imports no torch.
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ import copy
 import math
 from collections import Counter
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
-import torch
 from scipy.spatial.distance import cdist
-from torch import nn
 
 from ipin_loc_msgs_py.wifi_scan import WifiScan
 
+from ipin_loc_nodes.core import nn_infer
 from ipin_loc_nodes.core.types import WifiFix
 from ipin_loc_nodes.core.wifi.features import (
     MISSING_DBM,
@@ -40,6 +41,8 @@ from ipin_loc_nodes.core.wifi.novelty import LATENTS_KEY, NoveltyConfig, Novelty
 META_FORMAT = 'ipin-loc wifi_vae 2'
 READ_FORMATS = ('ipin-loc wifi_vae 1', META_FORMAT)  # 1: raw RSS input, no offsets
 SAMPLE_SEED = 1234  # the fixed latent samples of the covariance: same fixes on every load
+LATENT_SAMPLES_KEY = 'latent_samples'  # those samples (K, L) in the state (older: derived)
+LOGVAR_RANGE = (-12.0, 6.0)  # the encoder's log-variance is clamped to it
 OFFSET_FINGERPRINTS_KEY = 'offset_fingerprints_dbm'  # the offset estimator's reference scans
 NEIGHBOURS_PREFIX = 'neighbours.'  # the latent regressor's arrays in the state
 ENSEMBLE_FORMAT = 'ipin-loc wifi_vae ensemble 1'
@@ -90,41 +93,6 @@ class VaeInput:
                                  f'no {OFFSET_FINGERPRINTS_KEY!r}')
             offsets = RssOffsetEstimator.from_meta(offset_fingerprints, meta['offsets'])
         return cls(vocab, offsets, bool(meta.get('mask', False)))
-
-
-class WifiVae(nn.Module):
-    """Encoder (input -> latent mean, log-variance), decoder (latent -> RSS logits), regressor
-    (latent -> standardised x, y and floor logits). n_inputs: the encoder's input width
-    (n_aps, or 2 n_aps with the heard mask)."""
-
-    def __init__(self, n_aps: int, n_floors: int, latent_dim: int, hidden: int,
-                 n_inputs: int | None = None) -> None:
-        super().__init__()
-        half = hidden // 2
-        self.encoder = nn.Sequential(nn.Linear(n_inputs or n_aps, hidden), nn.ELU(),
-                                     nn.Linear(hidden, half),
-                                     nn.ELU(), nn.Linear(half, 2 * latent_dim))
-        self.decoder = nn.Sequential(nn.Linear(latent_dim, half), nn.ELU(),
-                                     nn.Linear(half, hidden), nn.ELU(), nn.Linear(hidden, n_aps))
-        self.regressor = nn.Sequential(nn.Linear(latent_dim, half), nn.ELU(),
-                                       nn.Linear(half, half), nn.ELU(),
-                                       nn.Linear(half, 2 + n_floors))
-
-    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mu, logvar = self.encoder(x).chunk(2, dim=-1)
-        return mu, logvar.clamp(-12.0, 6.0)
-
-    def runtime_forward(self, x: torch.Tensor, eps: torch.Tensor
-                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Everything the network computes at run time, for inputs x (N, n_inputs) and the
-        fixed standard-normal latent samples eps (K, L): the latent means and log-variances
-        (N, L) each, the regressor at the means (N, 2 + n_floors: standardised x, y and floor
-        logits) and the regressor's standardised x, y at the K samples
-        mu + exp(logvar / 2) eps (N, K, 2). The decoder is not used at run time."""
-        mu, logvar = self.encode(x)
-        out = self.regressor(mu)
-        z = mu[:, None] + torch.exp(0.5 * logvar)[:, None] * eps[None]  # (N, K, L)
-        return mu, logvar, out, self.regressor(z)[..., :2]
 
 
 @dataclass(frozen=True)
@@ -208,28 +176,62 @@ class LatentNeighbours:
                    **{name: meta[name] for name in cls.SETTINGS})
 
 
+def fixed_latent_samples(n: int, dim: int) -> np.ndarray:
+    """The covariance's fixed standard-normal latent samples (n, dim), float32: torch's normal
+    numbers of SAMPLE_SEED, drawn at training and kept in the model's state; a bundle written
+    before that (its weights in a .pt, read through torch anyway) draws them here again."""
+    import torch  # deferred on purpose: training, or a bundle read through torch
+
+    return torch.randn(n, dim, generator=torch.Generator().manual_seed(SAMPLE_SEED)).numpy()
+
+
 @dataclass
 class WifiModel:
-    """A trained locator: the network's state dict and JSON-able meta (vocabulary, floors,
-    position normalisation, calibration, config, training record, novelty reference), and the
-    latents of the training scans the novelty score compares with (None: bundles before it)."""
+    """A trained locator: the network's weights (its state dict as numpy arrays,
+    vae_net.weights_of) and JSON-able meta (vocabulary, floors, position normalisation,
+    calibration, config, training record, novelty reference), the latents of the training
+    scans the novelty score compares with (None: bundles before it), and the fixed latent
+    samples of the covariance (None: drawn now, `fixed_latent_samples`). The network runs as
+    its numpy twin (`net`)."""
 
-    net: WifiVae
+    weights: dict[str, np.ndarray]
     meta: dict
     novelty_latents: np.ndarray | None = None
     offset_fingerprints: np.ndarray | None = None  # (M, D) dBm: the offset estimator's
     neighbours: LatentNeighbours | None = None  # None: the regressor head gives the fix
+    latent_samples: np.ndarray | None = None  # (K, L) float32
 
-    def model_state(self) -> tuple[dict[str, torch.Tensor], dict]:
-        state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+    def __post_init__(self) -> None:
+        arch = self.meta['arch']
+        shape = (int(self.meta['n_latent_samples']), int(arch['latent_dim']))
+        if self.latent_samples is None:
+            self.latent_samples = fixed_latent_samples(*shape)
+        self.latent_samples = nn_infer.to_numpy(self.latent_samples).astype(np.float32)
+        if self.latent_samples.shape != shape:
+            raise ValueError(f'wifi_vae: {LATENT_SAMPLES_KEY!r} of shape '
+                             f'{self.latent_samples.shape}, the meta says {shape}')
+
+    @cached_property
+    def net(self) -> nn_infer.WifiVaeNet:
+        """The network's numpy twin, its weights checked against the meta's architecture."""
+        arch = self.meta['arch']
+        return nn_infer.wifi_vae_net(
+            self.weights, n_inputs=arch.get('n_inputs') or arch['n_aps'], hidden=arch['hidden'],
+            latent_dim=arch['latent_dim'], n_outputs=2 + arch['n_floors'], n_aps=arch['n_aps'],
+            logvar_range=LOGVAR_RANGE)
+
+    def model_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """(state, meta) of the bundle: numpy arrays (save_bundle writes the .pt and the
+        .npz), JSON-able meta."""
+        state = {k: np.array(nn_infer.to_numpy(v)) for k, v in self.weights.items()}
+        state[LATENT_SAMPLES_KEY] = self.latent_samples.copy()
         if self.neighbours is not None:
-            state.update({k: torch.from_numpy(np.ascontiguousarray(v))
+            state.update({k: np.ascontiguousarray(v)
                           for k, v in self.neighbours.state(NEIGHBOURS_PREFIX).items()})
         if self.novelty_latents is not None:
-            state[LATENTS_KEY] = torch.from_numpy(np.asarray(self.novelty_latents, np.float32))
+            state[LATENTS_KEY] = np.asarray(self.novelty_latents, np.float32)
         if self.offset_fingerprints is not None:
-            state[OFFSET_FINGERPRINTS_KEY] = torch.from_numpy(
-                np.asarray(self.offset_fingerprints, np.float32))
+            state[OFFSET_FINGERPRINTS_KEY] = np.asarray(self.offset_fingerprints, np.float32)
         return state, copy.deepcopy(self.meta)
 
     @property
@@ -261,7 +263,7 @@ class WifiEnsemble:
     members: list[WifiModel]
     meta: dict
 
-    def model_state(self) -> tuple[dict[str, torch.Tensor], dict]:
+    def model_state(self) -> tuple[dict[str, np.ndarray], dict]:
         state, metas = {}, []
         for i, member in enumerate(self.members):
             s, m = member.model_state()
@@ -279,9 +281,10 @@ class WifiEnsemble:
         return tuple(sorted({f for m in self.members for f in m.floors}))
 
 
-def load_wifi(state_dict: dict[str, torch.Tensor], meta: dict) -> WifiModel | WifiEnsemble:
+def load_wifi(state_dict: dict, meta: dict) -> WifiModel | WifiEnsemble:
     """The inverse of `WifiModel.model_state` and `WifiEnsemble.model_state` (bundles of every
-    format in READ_FORMATS, and ensembles of them); checks the format and the tensor shapes."""
+    format in READ_FORMATS, and ensembles of them; numpy arrays, a bundle's .npz, or the torch
+    tensors of an older bundle's .pt); checks the format and the weights' names and shapes."""
     if meta.get('format') == ENSEMBLE_FORMAT:
         metas = meta.get('members') or []
         if not metas:
@@ -298,26 +301,22 @@ def load_wifi(state_dict: dict[str, torch.Tensor], meta: dict) -> WifiModel | Wi
     if meta.get('format') not in READ_FORMATS:
         raise ValueError(f'not a wifi_vae model: format {meta.get("format")!r}, '
                          f'expected one of {READ_FORMATS}')
-    arch = meta['arch']
-    state = dict(state_dict)
+    state = {k: nn_infer.to_numpy(v) for k, v in state_dict.items()}
     latents = state.pop(LATENTS_KEY, None)
     fingerprints = state.pop(OFFSET_FINGERPRINTS_KEY, None)
-    neighbour_state = {k: state.pop(k).numpy() for k in list(state)
-                       if k.startswith(NEIGHBOURS_PREFIX)}
+    samples = state.pop(LATENT_SAMPLES_KEY, None)  # None: a bundle before them
+    neighbour_state = {k: state.pop(k) for k in list(state) if k.startswith(NEIGHBOURS_PREFIX)}
     regressor = meta.get('regressor') or {'kind': 'head'}
     if regressor['kind'] not in ('head', 'latent_neighbours'):
         raise ValueError(f'wifi_vae: unknown regressor {regressor["kind"]!r}')
     neighbours = None
     if regressor['kind'] == 'latent_neighbours':
         neighbours = LatentNeighbours.from_state(neighbour_state, NEIGHBOURS_PREFIX, regressor)
-    net = WifiVae(arch['n_aps'], arch['n_floors'], arch['latent_dim'], arch['hidden'],
-                  arch.get('n_inputs'))
-    net.load_state_dict(state)  # raises on missing, unexpected or mis-shaped tensors
-    net.eval()
-    model = WifiModel(net, copy.deepcopy(meta),
-                      None if latents is None else latents.double().numpy(),
-                      None if fingerprints is None else fingerprints.double().numpy(),
-                      neighbours)
+    model = WifiModel(state, copy.deepcopy(meta),
+                      None if latents is None else latents.astype(np.float64),
+                      None if fingerprints is None else fingerprints.astype(np.float64),
+                      neighbours, samples)
+    model.net  # noqa: B018 -- missing, unexpected or mis-shaped weights fail here
     model.input  # noqa: B018 -- a meta naming an estimator without its scans fails here
     return model
 
@@ -331,24 +330,32 @@ class ScanPredictions:
     latent_logvar: np.ndarray  # (N, L)
 
 
-def predict_scans(net: WifiVae, x: torch.Tensor, eps: torch.Tensor, xy_mean: np.ndarray,
-                  xy_scale: float, neighbours: LatentNeighbours | None = None,
-                  dbm: np.ndarray | None = None,
-                  exclude: np.ndarray | None = None) -> ScanPredictions:
-    """Without `neighbours`: point fix from the regressor at the latent mean, raw covariance
-    from the regressor over latent samples. With them (and the scans' dBm as read): fix,
-    covariance and floor from the latent neighbours (the regressor head trained the latent
-    space; exclude: LatentNeighbours.predict's)."""
-    if neighbours is not None:
-        eps = eps[:0]  # the neighbours give the covariance: no latent samples needed
-    with torch.inference_mode():
-        mu, logvar, out, z_xy = net.runtime_forward(x, eps)
-        samples = z_xy.double() * xy_scale  # (N, K, 2)
-        dev = samples - samples.mean(dim=1, keepdim=True)
-        raw_cov = (torch.einsum('nki,nkj->nij', dev, dev) / max(eps.shape[0] - 1, 1)).numpy()
-        xy = out[:, :2].double().numpy() * xy_scale + xy_mean
-        floor_prob = torch.softmax(out[:, 2:], dim=-1).double().numpy()
-    mu, logvar = mu.double().numpy(), logvar.double().numpy()
+def samples_used(eps, neighbours: LatentNeighbours | None):
+    """The latent samples the forward pass needs (K, L): none with the latent neighbours
+    (they give the covariance)."""
+    return eps if neighbours is None else eps[:0]
+
+
+def scan_predictions(mu: np.ndarray, logvar: np.ndarray, out: np.ndarray, z_xy: np.ndarray,
+                     xy_mean: np.ndarray, xy_scale: float,
+                     neighbours: LatentNeighbours | None = None, dbm: np.ndarray | None = None,
+                     exclude: np.ndarray | None = None) -> ScanPredictions:
+    """The predictions of the network's run-time forward (WifiVae.runtime_forward: torch at
+    training, its numpy twin at run time), over the latent samples `samples_used`. Without
+    `neighbours`: point fix from the regressor at the latent mean, raw covariance from the
+    regressor over the latent samples. With them (and the scans' dBm as read): fix, covariance
+    and floor from the latent neighbours (the regressor head trained the latent space;
+    exclude: LatentNeighbours.predict's)."""
+    out = np.asarray(out, np.float64)
+    xy = out[:, :2] * xy_scale + xy_mean
+    floor_prob = nn_infer.softmax(out[:, 2:], axis=-1)
+    n_samples = z_xy.shape[1]
+    raw_cov = np.zeros((len(out), 2, 2))
+    if n_samples:
+        samples = np.asarray(z_xy, np.float64) * xy_scale  # (N, K, 2)
+        dev = samples - samples.mean(axis=1, keepdims=True)
+        raw_cov = np.einsum('nki,nkj->nij', dev, dev) / max(n_samples - 1, 1)
+    mu, logvar = np.asarray(mu, np.float64), np.asarray(logvar, np.float64)
     if neighbours is not None:
         xy, raw_cov, floor_prob = neighbours.predict(mu, dbm, floor_prob.shape[1], exclude)
     return ScanPredictions(xy, floor_prob, raw_cov + 1e-6 * np.eye(2), mu, logvar)
@@ -369,7 +376,7 @@ class MemberLocator:
     """One trained network at run time: its input, regressor, calibration and novelty."""
 
     def __init__(self, model: WifiModel) -> None:
-        self.net = model.net.eval()
+        self.net = model.net
         meta = model.meta
         self.vocab = model.vocab
         self.input = model.input
@@ -378,10 +385,8 @@ class MemberLocator:
         self.xy_scale = float(meta['xy_scale'])
         self.calibration = CovCalibration.from_dict(meta['calibration'])
         self.min_known_aps = int(meta['min_known_aps'])
-        gen = torch.Generator().manual_seed(SAMPLE_SEED)
-        self.eps = torch.randn(int(meta['n_latent_samples']), meta['arch']['latent_dim'],
-                               generator=gen)
         self.neighbours = model.neighbours
+        self.eps = samples_used(model.latent_samples, self.neighbours)
         self.scorer = model.novelty_scorer()
 
     def answer(self, scan: WifiScan) -> MemberFix | None:
@@ -389,9 +394,8 @@ class MemberLocator:
         if self.vocab.known_count(scan) < self.min_known_aps:
             return None
         dbm = self.vocab.vector(scan)
-        x = torch.from_numpy(self.input.features(dbm))
-        p = predict_scans(self.net, x, self.eps, self.xy_mean, self.xy_scale, self.neighbours,
-                          dbm[None])
+        p = scan_predictions(*self.net(self.input.features(dbm), self.eps), self.xy_mean,
+                             self.xy_scale, self.neighbours, dbm[None])
         ratio = math.nan if self.scorer is None else self.scorer.ratio(p.latent[0])
         return MemberFix(p.xy[0], self.calibration.apply(p.raw_cov[0]),
                          {f: float(q) for f, q in zip(self.floors, p.floor_prob[0])}, ratio)
