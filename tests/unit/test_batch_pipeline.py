@@ -73,6 +73,6 @@ def test_only_first_landmark_is_used(model, test_log):
 def test_missing_component_names_file(tiny_bundle, tmp_path):
     broken = tmp_path / 'b'
     shutil.copytree(tiny_bundle, broken)
-    (broken / 'wifi.pt').unlink()
-    with pytest.raises(BundleError, match=r'wifi\.pt: model file not found'):
+    (broken / 'wifi.npz').unlink()
+    with pytest.raises(BundleError, match=r'wifi\.npz: model file not found'):
         Model.load(broken)
