@@ -31,13 +31,15 @@ import dataclasses
 import hashlib
 import json
 import os
-import platform
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_file import provenance, write_section  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = Path(os.environ.get('IPIN_DATA', REPO.parent / 'shared' / 'data' / 'ipin2023'))
@@ -332,20 +334,17 @@ def format_markdown(results: list[dict], command: str, minutes: float) -> str:
     body = ['| ' + ' | '.join(r) + ' |' for r in table_rows(results)]
     notes = [f'- **{r["variant"]}**: {r["note"]}' for r in results
              if r['note'] and (r['fraction'] in (None, 0.15))]
-    machine = (f'{platform.machine()}, {os.cpu_count()} logical CPUs, Python '
-               f'{platform.python_version()}')
-    return '\n'.join([
-        '## WiFi locators (validation split)', '',
-        'Train on repetitions 01/02 + trials 51/52, judge on the 12 *_repetition03 logs. '
-        'Mean over training seeds with a 95 % bootstrap interval over the logs. Landmark: '
+    configuration = (
+        'train on repetitions 01/02 + trials 51/52, judge on the 12 *_repetition03 logs; '
+        'mean over training seeds with a 95 % bootstrap interval over the logs. Landmark: '
         'IPIN metric of the latest fix at each landmark (WiFi alone); scan-time: each fix '
         'against the interpolated truth at its scan; 1 / 2 sigma: scan-time errors inside '
         'the reported ellipses (targets 39 / 86 %); p75 / kNN rows: the landmark p75 over '
         'that of each kNN row, in table order; full system: final p75 with that locator '
-        "feeding the filter (the base bundle's default PDR). "
-        f'Command: `{command}` ({minutes:.1f} min) on {machine}, '
-        f'{time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}.', '',
-        head, align, *body, '', *notes, ''])
+        "feeding the filter (the base bundle's default PDR)")
+    return '\n'.join([
+        '**WiFi locators (validation split).** ' + provenance(command, configuration, minutes),
+        '', head, align, *body, '', *notes, ''])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -365,6 +364,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--cache', type=Path, default=REPO / 'out' / 'eval_wifi' / 'cache',
                         help='trained WiFi models, reused while their config matches')
     parser.add_argument('--markdown', type=Path, help='write the table as markdown here')
+    parser.add_argument('--no-results', action='store_true',
+                        help='do not write the eval_wifi section of benchmarks/RESULTS.md '
+                        '(written only when every variant ran)')
     parser.add_argument('--json', type=Path, help='write the results as JSON here')
     args = parser.parse_args(argv)
     if args.list:
@@ -423,9 +425,12 @@ def main(argv: list[str] | None = None) -> int:
     command = 'nice -n 10 .venv/bin/python benchmarks/eval_wifi.py ' + ' '.join(
         a if ' ' not in a and a else repr(a) for a in (argv if argv is not None
                                                         else sys.argv[1:]))
+    text = format_markdown(results, command.strip(), minutes)
     if args.markdown:
-        args.markdown.write_text(format_markdown(results, command.strip(), minutes))
+        args.markdown.write_text(text)
         print(f'wrote {args.markdown}')
+    if not args.no_results and not args.variants:
+        write_section('eval_wifi', text, 'benchmarks/eval_wifi.py')
     if args.json:
         args.json.write_text(json.dumps([{k: v for k, v in r.items()} for r in results],
                                         indent=1) + '\n')

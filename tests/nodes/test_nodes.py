@@ -72,8 +72,11 @@ def test_imu_windower_node_matches_core_and_counts_bad_input(ros_env, harness, e
                 imu_pub.publish(imu_msg(t_imu[i] - 0.5, acc[i], gyro[i], quat[i]))
         wait_for(lambda: len(windows) >= len(expected), 20, 'windows')
         name = 'ipin_loc/imu_windower'
-        wait_for(lambda: harness.diagnostics.get(name, {}).get('received /imu') == '402', 10,
-                 'diagnostics')
+        # the snapshot that has every input and every window (one taken while the last windows
+        # were still on their way would lack them)
+        wait_for(lambda: harness.diagnostics.get(name, {}).get('received /imu') == '402'
+                 and harness.diagnostics[name].get(f'published {topics.IMU_WINDOWS}')
+                 == str(len(expected)), 10, 'diagnostics')
         diag = harness.diagnostics[name]
         assert proc.poll() is None, 'the node must survive bad input'
     finally:

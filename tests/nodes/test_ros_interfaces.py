@@ -148,19 +148,22 @@ def test_a_subscriber_that_never_reads_leaves_the_node_alive_and_counting(ros_en
                  and harness.node.count_subscribers(topics.PROJECTED_POSE) >= 2, 90, 'matched')
         wait_for(lambda: _diag(harness, 'projection').get(
             f'matched {topics.PROJECTED_POSE}') == '2', 60, 'projection sees both readers')
-        sent, frame = 0, Model.load(tiny_bundle).frame
+        sent, lost, frame = 0, 0, Model.load(tiny_bundle).frame
+        burst = qos.LIVE_DEPTH // 2  # what the live queues on the way hold whole
         while published() < target:
-            for _ in range(500):
+            for _ in range(burst):
                 sent += 1
                 pose = MapPose(0.01 * sent, 0.0, 0.0, 0, np.eye(2))
                 pub.publish(conversions.map_pose_to_msg(pose, 'map', frame))
-            # pace by what the reading subscriber gets (a live reader may lose some): on when
-            # it is close behind or has got nothing for a second
+            # pace by what the reading subscriber gets: on once it has the burst, or has got
+            # nothing for 0.2 s (a live reader may lose some: those count as lost, so the next
+            # burst waits for its own messages only, not for the lost ones a second each)
             last, idle_since = got[0], time.monotonic()
-            while got[0] < sent - 500 and time.monotonic() - idle_since < 1.0:
-                time.sleep(0.01)
+            while got[0] + lost < sent and time.monotonic() - idle_since < 0.2:
+                time.sleep(0.002)
                 if got[0] != last:
                     last, idle_since = got[0], time.monotonic()
+            lost = sent - got[0]
             assert proc.poll() is None, 'projection died'
             if sent > 4 * target:
                 break
