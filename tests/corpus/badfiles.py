@@ -236,11 +236,12 @@ def bad_bundles(folder: Path, good: Path) -> dict[str, Path]:
         read = path / entries[comp].get('arrays', entries[comp]['file'])
         data = read.read_bytes()
         read.write_bytes(data[:len(data) // 3])
-    path = copy('flipped_wifi_pt')
-    data = bytearray((path / 'wifi.pt').read_bytes())
+    path = copy('flipped_wifi')
+    read = path / entries['wifi'].get('arrays', entries['wifi']['file'])
+    data = bytearray(read.read_bytes())
     for i in range(100, len(data), len(data) // 40):
         data[i] ^= 0xFF
-    (path / 'wifi.pt').write_bytes(bytes(data))
+    read.write_bytes(bytes(data))
     path = copy('components_list')
     m = manifest(path)
     m['components'] = list(m['components'])
@@ -270,21 +271,28 @@ def bad_bundles(folder: Path, good: Path) -> dict[str, Path]:
     m = manifest(path)
     m['window'] = {'rate_hz': 'fast'}
     rewrite(path, json.dumps(m))
+    def poison(path: Path, comp: str, value: float) -> None:
+        """The first float array of the file `comp` is read from, all `value`."""
+        read = path / entries[comp].get('arrays', entries[comp]['file'])
+        if read.suffix == '.pt':
+            state = torch.load(read, weights_only=True)
+            key = next(k for k, v in state.items()
+                       if hasattr(v, 'dtype') and v.dtype.is_floating_point)
+            state[key] = torch.full_like(state[key], value)
+            torch.save(state, read)
+            return
+        with np.load(read) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        key = next(k for k, v in arrays.items() if v.dtype.kind == 'f')
+        arrays[key] = np.full_like(arrays[key], value)
+        with read.open('wb') as f:  # np.savez would append .npz to another suffix
+            np.savez(f, **arrays)
+
     path = copy('nan_weights')
-    state = torch.load(path / 'pdr.pt', weights_only=True)
-    key = next(k for k, v in state.items() if hasattr(v, 'dtype') and v.dtype.is_floating_point)
-    state[key] = torch.full_like(state[key], float('nan'))
-    torch.save(state, path / 'pdr.pt')
-    wifi = torch.load(path / 'wifi.pt', weights_only=True)
-    key = next(k for k, v in wifi.items() if hasattr(v, 'dtype') and v.dtype.is_floating_point)
-    wifi[key] = torch.full_like(wifi[key], float('inf'))
-    torch.save(wifi, path / 'wifi.pt')
+    poison(path, 'pdr', float('nan'))
+    poison(path, 'wifi', float('inf'))
     path = copy('nan_arrays')
-    with np.load(path / 'knn.npz') as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    key = next(k for k, v in arrays.items() if v.dtype.kind == 'f')
-    arrays[key] = np.full_like(arrays[key], np.nan)
-    np.savez(path / 'knn.npz', **arrays)
+    poison(path, 'knn', float('nan'))
     return out
 
 

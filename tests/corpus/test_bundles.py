@@ -100,7 +100,7 @@ def _damaged_file_is_bundle_error(tiny_bundle, tmp_path_factory, name, data) -> 
         assert str(path) in str(exc)
 
 
-COMPONENT_FILES = ['knn.npz', 'paths.npz', 'wifi.pt', 'pdr.npz']  # what each is read from
+COMPONENT_FILES = ['knn.npz', 'paths.npz', 'wifi.npz', 'pdr.npz']  # what each is read from
 
 
 def _component_fuzz(tiny_bundle, tmp_path_factory, name, which: int) -> None:

@@ -248,4 +248,4 @@ def test_each_node_refuses_a_bad_bundle_in_one_line(bundles, tiny_bundle, ros_en
                           env=ros_env, capture_output=True, text=True, timeout=120)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
-    assert lines[0].startswith('wifi_locator: cannot start: ') and 'wifi.pt' in lines[0]
+    assert lines[0].startswith('wifi_locator: cannot start: ') and 'wifi.npz' in lines[0]
