@@ -29,7 +29,8 @@ DEFAULT_DATA = REPO.parent / 'shared' / 'data' / 'ipin2023'
 TASKS = {
     'imports': '',
     'info': 'from ipin_loc_nodes.cli import main; main(["info", LOG])',
-    'convert': 'from ipin_loc_nodes.cli import main; main(["convert", LOG, OUT])',
+    'convert': 'from ipin_loc_nodes.cli import main; '
+               'assert main(["convert", LOG, OUT, "--log-frame"]) == 0',
     'summarize': 'from ipin_loc_nodes.data.getsensordata import summarize_logfile; '
                  'summarize_logfile(LOG)',
     'parse_logfile': 'from ipin_loc_nodes.data.getsensordata import parse_logfile; '
@@ -88,6 +89,52 @@ def measure(task: str, log: Path, out: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+FLAT = ('info', 'convert', 'summarize')  # the commands whose memory must not grow with the log
+
+
+def measure_sizes(source: Path, size_mb: float, tmp: Path) -> tuple[str, str, bool]:
+    """(value, how, met) of the 'parse memory' row: every task's peak RSS on a `size_mb` log
+    made of `source` repeated, and on a quarter of it; met: the FLAT tasks' peaks on the two
+    within 10 % + 10 MB of each other."""
+    t0 = time.perf_counter()
+    logs = {size: long_log(source, size, tmp / f'log_{size:g}mb.txt')
+            for size in (size_mb / 4, size_mb)}
+    print(f'[bench] logs written in {time.perf_counter() - t0:.0f} s from {source.name}',
+          file=sys.stderr)
+    peak: dict[float, dict[str, dict]] = {}
+    for size, log in logs.items():
+        peak[size] = {task: measure(task, log, tmp / 'out.mcap') for task in TASKS}
+        print(f'[bench] {size:g} MB: ' + ', '.join(
+            f'{t} {r["rss_mb"]:.0f} MB {r["s"]:.1f} s' for t, r in peak[size].items()),
+            file=sys.stderr)
+        log.unlink()
+    small, big = peak[size_mb / 4], peak[size_mb]
+    base = big['imports']['rss_mb']
+
+    def pair(label: str, task: str) -> str:
+        return f'{label} {big[task]["rss_mb"]:.0f} MB ({small[task]["rss_mb"]:.0f} MB at ' \
+               f'{size_mb / 4:g} MB)'
+
+    value = (f'{pair("info", "info")}, {pair("convert", "convert")}, '
+             f'{pair("streaming parse", "summarize")}; imports alone {base:.0f} MB; batch '
+             f'{pair("parse_logfile", "parse_logfile")}')
+    how = (f'peak RSS (ru_maxrss) of a fresh process per command on a {size_mb:g} MB '
+           f'log ({source.name} repeated) and on a quarter of it: '
+           '`benchmarks/bench_parse_memory.py`')
+    met = all(big[t]['rss_mb'] <= 1.1 * small[t]['rss_mb'] + 10.0 for t in FLAT)
+    return value, how, met
+
+
+def rows(logs: list[Path], tmp: Path, size_mb: float = 100.0) -> list[tuple]:
+    """The `make bench` row (run_benchmarks.py): the largest of `logs` as the source."""
+    source = max(logs, key=lambda p: Path(p).stat().st_size)
+    folder = Path(tmp) / 'parse_memory'
+    folder.mkdir(parents=True, exist_ok=True)
+    value, how, met = measure_sizes(Path(source), size_mb, folder)
+    return [('parse memory', value, 'info, convert, streaming parse: flat in log length',
+             met, how)]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--size-mb', type=float, default=100.0)
@@ -95,34 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix='bench-parse-memory-') as tmp:
         tmp = Path(tmp)
-        source = source_log(args.data, tmp)
-        t0 = time.perf_counter()
-        logs = {size: long_log(source, size, tmp / f'log_{size:g}mb.txt')
-                for size in (args.size_mb / 4, args.size_mb)}
-        print(f'[bench] logs written in {time.perf_counter() - t0:.0f} s from {source.name}',
-              file=sys.stderr)
-        peak: dict[float, dict[str, dict]] = {}
-        for size, log in logs.items():
-            peak[size] = {task: measure(task, log, tmp / 'out.mcap') for task in TASKS}
-            print(f'[bench] {size:g} MB: ' + ', '.join(
-                f'{t} {r["rss_mb"]:.0f} MB {r["s"]:.1f} s' for t, r in peak[size].items()),
-                file=sys.stderr)
-    small, big = peak[args.size_mb / 4], peak[args.size_mb]
-    base = big['imports']['rss_mb']
-
-    def pair(label: str, task: str) -> str:
-        return f'{label} {big[task]["rss_mb"]:.0f} MB ({small[task]["rss_mb"]:.0f} MB at ' \
-               f'{args.size_mb / 4:g} MB)'
-
-    value = (f'{pair("info", "info")}, {pair("convert", "convert")}, '
-             f'{pair("streaming parse", "summarize")}; imports alone {base:.0f} MB; batch '
-             f'{pair("parse_logfile", "parse_logfile")}')
+        value, how, _ = measure_sizes(source_log(args.data, tmp), args.size_mb, tmp)
     print('| metric | value | target | how measured |')
     print('| --- | --- | --- | --- |')
     print(f'| parse memory | {value} | info, convert, streaming parse: flat in log length '
-          f'| peak RSS (ru_maxrss) of a fresh process per command on a {args.size_mb:g} MB '
-          f'log ({source.name} repeated) and on a quarter of it: '
-          '`benchmarks/bench_parse_memory.py` |')
+          f'| {how} |')
     return 0
 
 
