@@ -4,7 +4,7 @@
 `python benchmarks/bench_parse_memory.py [--size-mb 100] [--data DIR]` writes a GetSensorData
 log of about SIZE MB (a real IPIN 2023 log, or a simulated one, repeated with its stamps
 shifted, so every line is a valid one), then runs each reader in a fresh process and reports
-its peak resident memory (ru_maxrss) beside that of the bare imports, for this log and one a
+its peak resident memory (VmHWM) beside that of the bare imports, for this log and one a
 quarter of its size: flat in log length means the two agree. The batch path
 (`parse_logfile`, which holds the log's arrays) is shown for comparison. Prints one Markdown
 table row, `parse memory`.
@@ -36,12 +36,15 @@ TASKS = {
     'parse_logfile': 'from ipin_loc_nodes.data.getsensordata import parse_logfile; '
                      'parse_logfile(LOG)',
 }
-PRELUDE = ('import json, resource, sys, time; import ipin_loc_nodes.cli, '
+PRELUDE = ('import json, sys, time; import ipin_loc_nodes.cli, '
            'ipin_loc_nodes.bag.converter, ipin_loc_nodes.commands.info, '
            'ipin_loc_nodes.commands.convert; LOG, OUT = sys.argv[1], sys.argv[2]; '
            't0 = time.perf_counter()\n')
-REPORT = ('\nprint(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss '
-          '/ 1024, "s": time.perf_counter() - t0}))')
+# VmHWM, the peak RSS of this process's own memory: ru_maxrss would keep the peak of the
+# process that started it (Linux carries it across fork and exec), 881 MB under make bench.
+REPORT = ('\nhwm = next(int(line.split()[1]) for line in open("/proc/self/status") '
+          'if line.startswith("VmHWM:"))'
+          '\nprint(json.dumps({"rss_mb": hwm / 1024, "s": time.perf_counter() - t0}))')
 
 
 def source_log(data: Path | None, tmp: Path) -> Path:
@@ -118,7 +121,7 @@ def measure_sizes(source: Path, size_mb: float, tmp: Path) -> tuple[str, str, bo
     value = (f'{pair("info", "info")}, {pair("convert", "convert")}, '
              f'{pair("streaming parse", "summarize")}; imports alone {base:.0f} MB; batch '
              f'{pair("parse_logfile", "parse_logfile")}')
-    how = (f'peak RSS (ru_maxrss) of a fresh process per command on a {size_mb:g} MB '
+    how = (f'peak RSS (VmHWM) of a fresh process per command on a {size_mb:g} MB '
            f'log ({source.name} repeated) and on a quarter of it: '
            '`benchmarks/bench_parse_memory.py`')
     met = all(big[t]['rss_mb'] <= 1.1 * small[t]['rss_mb'] + 10.0 for t in FLAT)
