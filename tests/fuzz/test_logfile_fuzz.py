@@ -4,11 +4,11 @@ order), splits lines at '\\n' only, and a damaged file is LogfileError or counte
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from corpus.badfiles import imu_lines, walk_lines
 from fuzz.hostile import both, damaged, number_texts, separators
 from hypothesis import strategies as st
+from parse_checks import parsed_keeping_only_good_values
 
 from ipin_loc_msgs_py.stamps import is_log_time
 
@@ -17,7 +17,6 @@ from ipin_loc_nodes.data.getsensordata import (
     LogfileError,
     parse_logfile,
     parse_text,
-    split_lines,
     summarize_logfile,
 )
 
@@ -32,17 +31,9 @@ def _parser_keeps_only_good_values(edit_list) -> None:
     lines = list(BASE)
     for index, line in edit_list:
         lines.insert(index % (len(lines) + 1), line)
-    text = '\n'.join(lines)
-    try:
-        log = parse_text(text, 'fuzz.txt')
-    except LogfileError as exc:
-        assert 'fuzz.txt' in str(exc)
+    log = parsed_keeping_only_good_values('\n'.join(lines))
+    if log is None:
         return
-    data = [ln for ln in split_lines(text) if ln.strip() and not ln.strip().startswith('%')]
-    assert sum(log.counts.values()) + sum(log.skipped.values()) == len(data)
-    for arr in (log.acce, log.gyro, log.magn, log.ahrs, log.pres, log.posi):
-        assert np.all(np.isfinite(arr)) and np.all(np.diff(arr[:, 0]) >= 0)
-        assert all(is_log_time(t) for t in arr[:, 0])
     assert all(is_log_time(s.stamp) for s in log.wifi)
     if not any(_near_the_clock(line) for _, line in edit_list):
         assert len(log.acce) == 40  # hostile lines far from the clock cost only themselves

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from parse_checks import parsed_keeping_only_good_values
 
 from ipin_loc_nodes.commands.info import format_info
 from ipin_loc_nodes.data.getsensordata import (
@@ -146,18 +147,7 @@ def test_fuzzed_lines_raise_nothing_but_logfile_error(edits):
             lines[index], lines[pos % len(lines)] = lines[pos % len(lines)], line
             continue
         lines[index] = line
-    text = '\n'.join(lines)
-    try:
-        log = parse_text(text, 'fuzz.txt')
-    except LogfileError as exc:
-        assert 'fuzz.txt' in str(exc)
-        return
-    data_lines = [ln.strip() for ln in text.split('\n')  # lines end at '\n' only
-                  if ln.strip() and not ln.strip().startswith('%')]
-    assert sum(log.counts.values()) + sum(log.skipped.values()) == len(data_lines)
-    for arr in (log.acce, log.gyro, log.magn, log.ahrs, log.pres, log.posi):
-        assert np.all(np.isfinite(arr))
-        assert np.all(np.diff(arr[:, 0]) >= 0)
+    parsed_keeping_only_good_values('\n'.join(lines))
 
 
 def test_info_command_output(tmp_path):
