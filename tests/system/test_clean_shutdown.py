@@ -55,8 +55,7 @@ def test_stopping_a_busy_graph_is_quiet(single, sig, mcap, tiny_bundle, ros_env)
         # every reader of every sensor topic matched first (as `ipin-loc run` waits): a scan
         # played before wifi_locator matched would leave the fusion waiting for its answer
         sensors = (topics.IMU, topics.MAGNETIC_FIELD, topics.PRESSURE, topics.WIFI)
-        counts = tuple((t, sum(t in inputs for inputs in topics.NODE_INPUTS.values()))
-                       for t in sensors)
+        counts = tuple((t, topics.graph_readers(t)) for t in sensors)
         options = PlayOptions(rate=50.0, wait_for_subscribers=sensors, subscriber_counts=counts,
                               wait_timeout=30.0, ack_timeout=2.0)
         player = threading.Thread(target=lambda: played.append(

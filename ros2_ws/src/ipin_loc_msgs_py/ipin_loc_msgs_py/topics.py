@@ -52,6 +52,12 @@ NODE_INPUTS = {'imu_windower': (IMU, MAGNETIC_FIELD, STREAM_MARKS),
                'kalman_fusion': (WIFI, PDR_POSE, WIFI_POSE, WIFI_NO_FIX, PRESSURE, STREAM_MARKS),
                'projection': (FUSED_POSE, STREAM_MARKS)}
 
+
+def graph_readers(topic: str) -> int:
+    """How many of the graph's nodes subscribe to `topic` (a player waits for them all)."""
+    return sum(topic in inputs for inputs in NODE_INPUTS.values())
+
+
 # The pose topics a recorder keeps (PoseWithCovarianceStamped), and what else it records.
 POSE_TOPICS = (PDR_POSE, WIFI_POSE, FUSED_POSE, PROJECTED_POSE)
 RECORDED_TOPICS = {PDR_ODOM: 'nav_msgs/msg/Odometry', WIFI_NO_FIX: 'std_msgs/msg/Header',

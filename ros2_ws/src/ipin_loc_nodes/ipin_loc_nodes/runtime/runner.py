@@ -263,8 +263,7 @@ class RunChecks:
 
     def _play(self, phone: Phone, show: bool, errors: list[str]) -> None:
         sensors = (topics.IMU, topics.MAGNETIC_FIELD, topics.PRESSURE, topics.WIFI)
-        counts = {t: sum(t in inputs for inputs in topics.NODE_INPUTS.values())
-                  for t in (*sensors, topics.STREAM_MARKS)}
+        counts = {t: topics.graph_readers(t) for t in (*sensors, topics.STREAM_MARKS)}
         counts[topics.STREAM_MARKS] += 1  # this listener reads them too
         played = read_summary(phone.mcap).topics
         options = PlayOptions(rate=self.args.rate or 1.0, max_speed=self.args.rate is None,
